@@ -256,48 +256,61 @@ class TwoLinkArm(ArmModel):
         return np.stack([z.real, z.imag], axis=1)
 
     def ik_jet(self, p_jet: Array, elbow: float) -> Array:
-        """:func:`ik_jet` in plain floats: the Taylor recursion of exp(iφ) solved incrementally.
+        """:func:`ik_jet` in plain floats, closed form up to the 4th derivative.
 
-        With z = l₁e^{iq₁} + l₂e^{i(q₁+q₂)}, the order-k coefficient of each exponential is
-        E_k = i φ_k E_0 + R_k, R_k = (i/k) Σ_{j<k} j φ_j E_{k−j}; the unknown φ_k enters
-        through the Jacobian only, so q_k = J⁻¹(p_k − [l₁R¹_k + l₂R¹²_k]).
+        With φ₁ = q₁, φ₂ = q₁ + q₂, e_i = (cos φ_i, sin φ_i) and e_i⊥ its rotation by +π/2,
+        p = l₁e₁ + l₂e₂ and, per link, the derivatives of e(φ(t)) are
+        ė = φ̇ e⊥,  ë = φ̈ e⊥ − φ̇² e,  e⃛ = (φ⃛ − φ̇³) e⊥ − 3φ̇φ̈ e,
+        e⁽⁴⁾ = (φ⁽⁴⁾ − 6φ̇²φ̈) e⊥ − (4φ̇φ⃛ + 3φ̈² − φ̇⁴) e.
+        The unknown φ⁽ᵏ⁾ enters through B = [l₁e₁⊥ | l₂e₂⊥] only (det B = l₁l₂ sin q₂), so
+        each order is a 2 × 2 solve: φ⁽ᵏ⁾ = B⁻¹(p⁽ᵏ⁾ − rest_k).
         """
         pj = p_jet.tolist() if isinstance(p_jet, np.ndarray) else [list(r) for r in p_jet]
         rows = len(pj)
+        if rows > 5:
+            return ik_jet_generic(self, np.asarray(pj, dtype=float), elbow)
         q1, q2 = self._ik(pj[0][0], pj[0][1], elbow)
         l1, l2 = self.l1, self.l2
         c1, s1 = math.cos(q1), math.sin(q1)
-        c12, s12 = math.cos(q1 + q2), math.sin(q1 + q2)
-        # J = [[-l1 s1 - l2 s12, -l2 s12], [l1 c1 + l2 c12, l2 c12]]
-        j11, j12 = -l1 * s1 - l2 * s12, -l2 * s12
-        j21, j22 = l1 * c1 + l2 * c12, l2 * c12
-        det = j11 * j22 - j12 * j21
+        c2, s2 = math.cos(q1 + q2), math.sin(q1 + q2)
+        # B = [[-l1 s1, -l2 s2], [l1 c1, l2 c2]] maps (φ̇₁, φ̇₂) to ṗ; J_tip = B [[1, 0], [1, 1]]
+        det = l1 * l2 * (s2 * c1 - s1 * c2)
         if abs(det) < 1e-9:
             raise ValueError(f"singular configuration at q = ({q1:.6g}, {q2:.6g})")
-        e1, e12 = complex(c1, s1), complex(c12, s12)
-        E1, E12 = [e1], [e12]
-        ph1, ph12 = [q1], [q1 + q2]
+        b11, b12, b21, b22 = l2 * c2 / det, l2 * s2 / det, -l1 * c1 / det, -l1 * s1 / det
         out = [[q1, q2]]
-        fact = 1.0
-        for k in range(1, rows):
-            fact *= k
-            r1 = 0j
-            r12 = 0j
-            for j in range(1, k):
-                r1 += j * ph1[j] * E1[k - j]
-                r12 += j * ph12[j] * E12[k - j]
-            r1 *= 1j / k
-            r12 *= 1j / k
-            rest = l1 * r1 + l2 * r12
-            bx = pj[k][0] / fact - rest.real
-            by = pj[k][1] / fact - rest.imag
-            a = (j22 * bx - j12 * by) / det  # Taylor coefficient of q1
-            b = (-j21 * bx + j11 * by) / det  # of q2
-            ph1.append(a)
-            ph12.append(a + b)
-            E1.append(1j * a * e1 + r1)
-            E12.append(1j * (a + b) * e12 + r12)
-            out.append([a * fact, b * fact])
+        if rows == 1:
+            return np.array(out)
+        # order 1
+        x, y = pj[1]
+        f1, f2 = b11 * x + b12 * y, b21 * x + b22 * y
+        out.append([f1, f2 - f1])
+        if rows == 2:
+            return np.array(out)
+        # order 2: rest = −Σ l φ̇² e
+        A1, A2 = l1 * f1 * f1, l2 * f2 * f2
+        x, y = pj[2][0] + (A1 * c1 + A2 * c2), pj[2][1] + (A1 * s1 + A2 * s2)
+        g1, g2 = b11 * x + b12 * y, b21 * x + b22 * y
+        out.append([g1, g2 - g1])
+        if rows == 3:
+            return np.array(out)
+        # order 3: rest = Σ l(−φ̇³ e⊥ − 3φ̇φ̈ e), e⊥ = (−sin, cos)
+        P1, P2 = -l1 * f1 * f1 * f1, -l2 * f2 * f2 * f2
+        Q1, Q2 = -3.0 * l1 * f1 * g1, -3.0 * l2 * f2 * g2
+        x = pj[3][0] - ((-P1 * s1 + Q1 * c1) + (-P2 * s2 + Q2 * c2))
+        y = pj[3][1] - ((P1 * c1 + Q1 * s1) + (P2 * c2 + Q2 * s2))
+        h1, h2 = b11 * x + b12 * y, b21 * x + b22 * y
+        out.append([h1, h2 - h1])
+        if rows == 4:
+            return np.array(out)
+        # order 4: rest = Σ l(−6φ̇²φ̈ e⊥ − (4φ̇φ⃛ + 3φ̈² − φ̇⁴) e)
+        P1, P2 = -6.0 * l1 * f1 * f1 * g1, -6.0 * l2 * f2 * f2 * g2
+        Q1 = -l1 * (4.0 * f1 * h1 + 3.0 * g1 * g1 - f1 * f1 * f1 * f1)
+        Q2 = -l2 * (4.0 * f2 * h2 + 3.0 * g2 * g2 - f2 * f2 * f2 * f2)
+        x = pj[4][0] - ((-P1 * s1 + Q1 * c1) + (-P2 * s2 + Q2 * c2))
+        y = pj[4][1] - ((P1 * c1 + Q1 * s1) + (P2 * c2 + Q2 * s2))
+        k1, k2 = b11 * x + b12 * y, b21 * x + b22 * y
+        out.append([k1, k2 - k1])
         return np.array(out)
 
     def _ik(self, x: float, y: float, elbow: float) -> tuple[float, float]:
