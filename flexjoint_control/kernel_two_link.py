@@ -271,6 +271,49 @@ class TwoLinkControlKernel:
         dtau2 = k21 * e1 + k22 * e2 + dP2
         r1 = dtau1 - (dM11 * a1 + dM12 * a2) - (dC11 * v1 + dC12 * v2) - (C11 * a1 + C12 * a2) - dG1
         r2 = dtau2 - dM12 * a1 - dC21 * v1 - C21 * a1 - dG2
+        dlam = None
+        if rows is not None:
+            # persistent contacts: q⁽³⁾ and λ̇ from the jerk-level constraint
+            # ∇g q⁽³⁾ + 2∇̇g q̈ + ∇̈g q̇ = 0 (.rigid.link_motion); ∇̈g from the tip's J̈
+            ww = w12 * w12
+            jdd12 = l2 * (s12 * ww - c12 * al12)
+            jdd22 = -l2 * (c12 * ww + s12 * al12)
+            jdd11 = l1 * (sn1 * v1 * v1 - c1 * a1) + jdd12
+            jdd21 = -l1 * (c1 * v1 * v1 + sn1 * a1) + jdd22
+            mr1 = i11 * r1 + i12 * r2
+            mr2 = i12 * r1 + i22 * r2
+            rhs = []
+            for i, gr1, gr2, _, _ in rows:
+                nx, ny = self._planes[i]
+                dg1, dg2 = nx * dj11 + ny * dj21, nx * dj12 + ny * dj22
+                ddg1, ddg2 = nx * jdd11 + ny * jdd21, nx * jdd12 + ny * jdd22
+                rhs.append(
+                    -2.0 * (dg1 * a1 + dg2 * a2) - (ddg1 * v1 + ddg2 * v2)
+                    - (gr1 * mr1 + gr2 * mr2)
+                )
+            if len(rows) == 1:
+                ((_, gr1, gr2, _, _),) = rows
+                A = gr1 * (i11 * gr1 + i12 * gr2) + gr2 * (i12 * gr1 + i22 * gr2)
+                if not A != 0.0:  # zero or NaN: the generic path raises
+                    raise _UnsupportedError
+                dl = rhs[0] / A
+                dlam = (dl,)
+                r1 += gr1 * dl
+                r2 += gr2 * dl
+            else:
+                (_, ga1, ga2, _, _), (_, gb1, gb2, _, _) = rows
+                ua1, ua2 = i11 * ga1 + i12 * ga2, i12 * ga1 + i22 * ga2
+                ub1, ub2 = i11 * gb1 + i12 * gb2, i12 * gb1 + i22 * gb2
+                A11, A12 = ga1 * ua1 + ga2 * ua2, ga1 * ub1 + ga2 * ub2
+                A21, A22 = gb1 * ua1 + gb2 * ua2, gb1 * ub1 + gb2 * ub2
+                dA = A11 * A22 - A12 * A21
+                if not dA != 0.0:  # singular: the generic path raises
+                    raise _UnsupportedError
+                dla = (A22 * rhs[0] - A12 * rhs[1]) / dA
+                dlb = (A11 * rhs[1] - A21 * rhs[0]) / dA
+                dlam = (dla, dlb)
+                r1 += ga1 * dla + gb1 * dlb
+                r2 += ga2 * dla + gb2 * dlb
         j1 = i11 * r1 + i12 * r2
         j2 = i12 * r1 + i22 * r2
         ddC11 = ddh * v2 + 2.0 * dh * a2 + h * j2
@@ -383,27 +426,21 @@ class TwoLinkControlKernel:
                 Pd2 = ga2 * lam_a + gb2 * lam_b
             U1 = U1 - kf1 * Pd1 + Kf * P1
             U2 = U2 - kf1 * Pd2 + Kf * P2
-            # rates of the held force terms ∇gᵀμ from the kinematics: ∇̇gᵀμ, ∇̈gᵀμ
-            ww = w12 * w12
-            jdd12 = l2 * (s12 * ww - c12 * al12)
-            jdd22 = -l2 * (c12 * ww + s12 * al12)
-            jdd11 = l1 * (sn1 * v1 * v1 - c1 * a1) + jdd12
-            jdd21 = -l1 * (c1 * v1 * v1 + sn1 * a1) + jdd22
+            # force terms ∇gᵀμ: μ̇ = K_f λ̇ − (1 + K_f) λ̇*, μ̈ = −λ̈* (.rigid module docstring)
             dlt, ddlt = ref.dlambda_target, ref.ddlambda_target
             dlt = dlt.tolist() if dlt is not None else None
             ddlt = ddlt.tolist() if ddlt is not None else None
-            for i, gr1, gr2, _, _ in rows:
+            for (i, gr1, gr2, _, _), dl in zip(rows, dlam, strict=True):
                 nx, ny = self._planes[i]
                 mu = Kf * lam_meas[i] - kf1 * lam[i]
+                dmu = (1.0 + 2.0 * Kf) * dl
+                ddmu = 0.0
+                if dlt is not None:  # a prescribed profile: blend after t_f, ramp (18)
+                    dmu -= 2.0 * kf1 * dlt[i]
+                    ddmu = -ddlt[i]
                 dg1, dg2 = nx * dj11 + ny * dj21, nx * dj12 + ny * dj22
-                dU1 += mu * dg1
-                dU2 += mu * dg2
-                ddU1 += mu * (nx * jdd11 + ny * jdd21)
-                ddU2 += mu * (nx * jdd12 + ny * jdd22)
-                if dlt is not None:  # prescribed force profile: μ̇ ≈ −λ̇*, μ̈ ≈ −λ̈*
-                    dmu, ddmu = -dlt[i], -ddlt[i]
-                    dU1 += gr1 * dmu
-                    dU2 += gr2 * dmu
-                    ddU1 += 2.0 * dg1 * dmu + gr1 * ddmu
-                    ddU2 += 2.0 * dg2 * dmu + gr2 * ddmu
+                dU1 += mu * dg1 + gr1 * dmu
+                dU2 += mu * dg2 + gr2 * dmu
+                ddU1 += mu * (nx * jdd11 + ny * jdd21) + 2.0 * dg1 * dmu + gr1 * ddmu
+                ddU2 += mu * (nx * jdd12 + ny * jdd22) + 2.0 * dg2 * dmu + gr2 * ddmu
         return (U1, U2, dU1, dU2, ddU1, ddU2, qt1, qt2, s11, s12_, lam, M11, M12, M22)

@@ -14,10 +14,16 @@ tip Jacobian transposed, P = (N J_tip)ᵀ λ (NOTES 5).
 
 U̇_r and Ü_r (needed by θ̇_d, θ̈_d of (4)) are computed from the model along the motion, without
 acceleration measurement (NOTES 6): q̈ from the link equation with the measured spring torque
-τ = K(θ − q) (and the measured contact force on the regulated set), q⁽³⁾ from its derivative,
-which involves θ̇ but not U. The force terms P_q, P_d are held over the sample in these
-derivatives: d/dt ∇g(q)ᵀμ ≈ ∇̇gᵀμ, ∇̈gᵀμ with μ = K_fλ − (1 + K_f)λ_d held (λ̇, λ̈ would be
-needed otherwise, and λ̈ depends on U itself); this is exact on steady sliding.
+τ = K(θ − q) (and the measured contact force λ on the regulated set), q⁽³⁾ from its derivative,
+which involves θ̇ but not U. On a regulated set the contact persists, so q⁽³⁾ and λ̇ solve the
+derivative of the link equation together with the constraint at jerk level,
+
+    M q⁽³⁾ = τ̇ + ∇̇gᵀλ + ∇gᵀλ̇ − Ṁq̈ − Ċq̇ − Cq̈ − Ġ,    ∇g q⁽³⁾ + 2∇̇g q̈ + ∇̈g q̇ = 0,
+
+(λ̇ = A⁻¹(−2∇̇g q̈ − ∇̈g q̇ − ∇g M⁻¹r), A the Delassus matrix), state only. The force terms
+∇gᵀμ, μ = K_fλ − (1 + K_f)λ_d, of U_c enter U̇_r, Ü_r with μ̇ = K_fλ̇ − (1 + K_f)λ̇* and
+μ̈ = −λ̈*: λ_d's rate is taken as its target's λ̇* (the A⁻¹b part of (15) held over the
+sample), and λ̈ as λ̈* (the closed loop's λ = λ* of (16)), since λ̈ depends on U itself.
 
 Desired contact force (12), in its general form (15): λ_d = λ* + A⁻¹ b / (1 + K_f), with the
 Delassus matrix A = ∇g M⁻¹ ∇gᵀ of the regulated set, b = ∇̇g q̇ − ∇g M⁻¹ F the free constraint
@@ -71,6 +77,7 @@ class LinkMotion:
     G: Array
     dG: Array
     ddG: Array
+    dlambda: Array  # λ̇ on the regulated set from the jerk-level constraint (empty without one)
 
 
 @dataclass(frozen=True, slots=True)
@@ -90,13 +97,13 @@ class RigidTerms:
 def link_motion(
     model: ArmModel,
     sample: Sample,
-    contact_force: Array,
-    dcontact_force: Array,
+    constraints: HalfPlaneSet | None = None,
+    regulated: tuple[int, ...] = (),
 ) -> LinkMotion:
     """q̈ and q⁽³⁾ from the link equation of (1) with measured spring torque (NOTES 6).
 
-    ``contact_force`` is ∇gᵀλ on the regulated set (zeros in free motion) and
-    ``dcontact_force`` its rate with λ held, ∇̇gᵀλ (see the module docstring).
+    On the ``regulated`` constraints (persistent contacts), the measured force λ enters q̈ and
+    the jerk-level constraint gives q⁽³⁾ and λ̇ together (see the module docstring).
     """
     q, dq = sample.q, sample.dq
     tau = sample.tau_spring  # K(θ − q)
@@ -106,14 +113,31 @@ def link_motion(
     M, dM, _ = model.M_jet(q, dq, zero)
     G, dG, _ = model.G_jet(q, dq, zero)
     Minv = np.linalg.inv(M)
-    ddq = Minv @ (tau + contact_force - C @ dq - G)
+    rows = list(regulated)
+    if rows and constraints is not None:
+        D = constraints.grad_gap(model, q)[rows]
+        dD = constraints.dgrad_gap(model, q, dq)[rows]
+        lam = sample.lambda_[rows]
+        ddq = Minv @ (tau + D.T @ lam - C @ dq - G)
+    else:
+        D = None
+        ddq = Minv @ (tau - C @ dq - G)
     # derivatives that need q̈
     _, dM, ddM = model.M_jet(q, dq, ddq)
     _, dC, _ = model.C_jet(q, dq, ddq, zero)
     _, dG, ddG = model.G_jet(q, dq, ddq)
-    d3q = Minv @ (dtau + dcontact_force - dM @ ddq - dC @ dq - C @ ddq - dG)
+    r = dtau - dM @ ddq - dC @ dq - C @ ddq - dG
+    if D is not None:
+        ddD = constraints.ddgrad_gap(model, q, dq, ddq)[rows]
+        r = r + dD.T @ lam
+        A = D @ Minv @ D.T  # Delassus matrix of the regulated set
+        dlam = np.linalg.solve(A, -2.0 * dD @ ddq - ddD @ dq - D @ (Minv @ r))
+        r = r + D.T @ dlam
+    else:
+        dlam = np.zeros(0)
+    d3q = Minv @ r
     _, _, ddC = model.C_jet(q, dq, ddq, d3q)
-    return LinkMotion(q, dq, ddq, d3q, M, dM, ddM, C, dC, ddC, G, dG, ddG)
+    return LinkMotion(q, dq, ddq, d3q, M, dM, ddM, C, dC, ddC, G, dG, ddG, dlam)
 
 
 def rigid_terms(
@@ -133,11 +157,10 @@ def rigid_terms(
         dgrad = constraints.dgrad_gap(model, sample.q, sample.dq)[list(S)]
         lam_meas = sample.lambda_[list(S)]
         P_q = grad.T @ lam_meas
-        dP_q = dgrad.T @ lam_meas
     else:
         grad = None
-        P_q = dP_q = np.zeros(model.n)
-    lm = link_motion(model, sample, P_q, dP_q)
+        P_q = np.zeros(model.n)
+    lm = link_motion(model, sample, constraints, tuple(S) if grad is not None else ())
 
     qd = ref.q_d
     q_tilde = lm.q - qd[0]
@@ -188,17 +211,15 @@ def rigid_terms(
         lambda_d[list(S)] = lam_d_S
         P_d = grad.T @ lam_d_S
         U_r = U_r - (1.0 + Kf) * P_d + Kf * P_q
-        # force terms ∇g(q)ᵀμ, μ = K_f λ − (1 + K_f) λ_d held over the sample: their rates
-        # come from the kinematics alone, ∇̇gᵀμ and ∇̈gᵀμ (exact while the forces are steady)
+        # force terms ∇g(q)ᵀμ, μ = K_f λ − (1 + K_f) λ_d: μ̇ = K_f λ̇ − (1 + K_f) λ̇*, μ̈ = −λ̈*
+        # (λ̇ from the jerk-level constraint; λ̇_d ≈ λ̇*, λ̈ ≈ λ̈*: see the module docstring)
         mu = Kf * lam_meas - (1.0 + Kf) * lam_d_S
-        ddgrad = constraints.ddgrad_gap(model, lm.q, lm.dq, lm.ddq)[list(S)]
-        dU_r = dU_r + dgrad.T @ mu
-        ddU_r = ddU_r + ddgrad.T @ mu
-        # a prescribed force profile λ*(t) (blend after t_f, ramp (18)): λ and λ_d follow it,
-        # so μ̇ ≈ (K_f − (1 + K_f)) λ̇* = −λ̇*, μ̈ ≈ −λ̈*
-        if ref.dlambda_target is not None:
-            dmu = -ref.dlambda_target[list(S)]
+        dmu = (1.0 + 2.0 * Kf) * lm.dlambda
+        ddmu = np.zeros(len(S))
+        if ref.dlambda_target is not None:  # a prescribed profile: blend after t_f, ramp (18)
+            dmu = dmu - 2.0 * (1.0 + Kf) * ref.dlambda_target[list(S)]
             ddmu = -ref.ddlambda_target[list(S)]
-            dU_r = dU_r + grad.T @ dmu
-            ddU_r = ddU_r + 2.0 * dgrad.T @ dmu + grad.T @ ddmu
+        ddgrad = constraints.ddgrad_gap(model, lm.q, lm.dq, lm.ddq)[list(S)]
+        dU_r = dU_r + dgrad.T @ mu + grad.T @ dmu
+        ddU_r = ddU_r + ddgrad.T @ mu + 2.0 * dgrad.T @ dmu + grad.T @ ddmu
     return RigidTerms(U_r, dU_r, ddU_r, q_tilde, s1, lambda_d, P_q, P_d), lm

@@ -200,3 +200,73 @@ def test_tip_jacobian_second_derivative_matches_fd(setup):
         expect = _fd(djac, 0.0)
         got = constraints.ddgrad_gap(model, q0, v0, a0)
         _close(got, expect, np.abs(got).max())
+
+
+def _sliding_motion(model, constraints, rows, x0, U_of, t_end):
+    """Accurate solution of (1) in persistent contact with the constraints ``rows``.
+
+    λ from the acceleration-level constraint ∇g q̈ + ∇̇g q̇ = 0 (index reduction), so the motion
+    stays on the constraint up to the integrator's tolerance.
+    """
+    n = model.n
+
+    def lam_acc(x):
+        q, th, dq = x[:n], x[n : 2 * n], x[2 * n : 3 * n]
+        tau = model.K @ (th - q)
+        D = constraints.grad_gap(model, q)[rows]
+        dD = constraints.dgrad_gap(model, q, dq)[rows]
+        Minv = np.linalg.inv(model.M(q))
+        free = tau - model.C(q, dq) @ dq - model.G(q)
+        lam = np.linalg.solve(D @ Minv @ D.T, -dD @ dq - D @ Minv @ free)
+        return lam, Minv @ (free + D.T @ lam)
+
+    def f(t, x):
+        q, th = x[:n], x[n : 2 * n]
+        _, ddq = lam_acc(x)
+        ddth = np.linalg.solve(model.J, U_of(t) - model.K @ (th - q))
+        return np.concatenate([x[2 * n : 3 * n], x[3 * n :], ddq, ddth])
+
+    sol = solve_ivp(
+        f, (0.0, t_end), x0, method="DOP853", rtol=1e-12, atol=1e-12, dense_output=True
+    )
+    return sol, lambda t: lam_acc(sol.sol(t))[0]
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_jerk_level_constraint_gives_q3_and_lambda_rate(setup, seed):
+    """On a persistent (sliding) contact q⁽³⁾ and λ̇ are exact: FD of the constrained motion."""
+    from flexjoint_control.rigid import link_motion
+
+    _cfg, model, constraints, _plan, _ctrl = setup
+    rng = np.random.default_rng(seed)
+    floor = 0  # y ≥ 0 in config/paper.yaml
+    n = model.n
+    q0 = model.ik(np.array([0.35 + 0.1 * rng.random(), 0.0]), -1.0)
+    D = constraints.grad_gap(model, q0)[[floor]]
+    v = 0.3 * rng.standard_normal(2)
+    dq0 = v - D.T @ np.linalg.solve(D @ D.T, D @ v)  # tangent to the floor
+    tau0 = model.G(q0) - D[0] * 10.0  # the springs press the tip on the floor with ≈ 10 N
+    th0 = q0 + model.K_inv @ tau0
+    x0 = np.concatenate([q0, th0, dq0, dq0 + 0.1 * rng.standard_normal(2)])
+    U_of = lambda t: tau0 + 0.5 * np.sin(3.0 * t + seed)  # noqa: E731
+    sol, lam_of = _sliding_motion(model, constraints, [floor], x0, U_of, 0.4)
+    t_c = 0.2
+    assert min(lam_of(t)[0] for t in np.linspace(0, 0.4, 41)) > 0.5  # contact persists
+
+    def lm_at(t):
+        x = sol.sol(t)
+        s = _sample(model, constraints, x, t)
+        lam = np.zeros(constraints.m)
+        lam[floor] = lam_of(t)[0]
+        from dataclasses import replace
+
+        return link_motion(model, replace(s, lambda_=lam), constraints, (floor,))
+
+    lm = lm_at(t_c)
+    _close(lm.ddq, _fd(lambda t: sol.sol(t)[2 * n : 3 * n], t_c), np.abs(lm.ddq).max())
+    _close(lm.d3q, _fd(lambda t: lm_at(t).ddq, t_c), np.abs(lm.d3q).max())
+    _close(lm.dlambda, _fd(lam_of, t_c), np.abs(lm.dlambda).max())
+    # the held-force rate alone (∇̇gᵀλ, λ̇ = 0) would miss M⁻¹∇gᵀλ̇ in q⁽³⁾: far above RTOL
+    D_c = constraints.grad_gap(model, lm.q)[[floor]]
+    missed = np.linalg.solve(lm.M, D_c.T @ lm.dlambda)
+    assert np.abs(missed).max() > 1e3 * RTOL * np.abs(lm.d3q).max()
