@@ -65,6 +65,10 @@ class HalfPlaneSet:
         """d²/dt² ∇g(q) along (q̇, q̈), (m, n)."""
         return self.normals @ model.ddjac_tip(q, dq, ddq)
 
+    def d3grad_gap(self, model: ArmModel, q: Array, dq: Array, ddq: Array, d3q: Array) -> Array:
+        """d³/dt³ ∇g(q) along (q̇, q̈, q⁽³⁾), (m, n)."""
+        return self.normals @ model.d3jac_tip(q, dq, ddq, d3q)
+
     def wrench(self, lambda_: Array) -> Array:
         """Total contact force on the tip Σ λ_i n_i, (2,) [N]."""
         return self.normals.T @ lambda_

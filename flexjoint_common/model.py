@@ -76,6 +76,10 @@ class ArmModel(ABC):
         """Second time derivative of the tip Jacobian along (q̇, q̈), (2, n)."""
 
     @abstractmethod
+    def d3jac_tip(self, q: Array, dq: Array, ddq: Array, d3q: Array) -> Array:
+        """d³/dt³ J_tip(q(t)) along (q̇, q̈, q⁽³⁾)."""
+
+    @abstractmethod
     def tip_taylor(self, q_coeffs: Array) -> Array:
         """Taylor coefficients of p(q(t)) from those of q(t): (r+1, n) -> (r+1, 2)."""
 
@@ -246,6 +250,20 @@ class TwoLinkArm(ArmModel):
                 [-l1 * (c1 * w1 * w1 + s1 * a1) + f12, f12],
             ]
         )
+
+    def d3jac_tip(self, q: Array, dq: Array, ddq: Array, d3q: Array) -> Array:
+        # columns of J are l e⊥(φ) sums, e⊥ = (−sin φ, cos φ): d³e⊥/dt³ = (φ̇³ − φ⃛) e − 3φ̇φ̈ e⊥
+        l1, l2 = self.l1, self.l2
+        cols = []
+        for phi, w, a, j in (
+            (q[0], dq[0], ddq[0], d3q[0]),
+            (q[0] + q[1], dq[0] + dq[1], ddq[0] + ddq[1], d3q[0] + d3q[1]),
+        ):
+            c, s = math.cos(phi), math.sin(phi)
+            u, v = w * w * w - j, 3.0 * w * a
+            cols.append((u * c + v * s, u * s - v * c))
+        (x1, y1), (x12, y12) = cols
+        return np.array([[l1 * x1 + l2 * x12, l2 * x12], [l1 * y1 + l2 * y12, l2 * y12]])
 
     def tip_taylor(self, q_coeffs: Array) -> Array:
         # p = Re/Im of l1 exp(i q1) + l2 exp(i (q1 + q2)), exponentials of Taylor series

@@ -123,6 +123,9 @@ class FlexibleController:
         rt, lm = rigid_terms(self.model, self.constraints, self.gains, sample, ref)
         theta_d, theta_tilde, s2, ddtheta_r = self.backstepping(sample, ref, rt)
         U = self.torque(rt, s2, ddtheta_r)
+        if rt.ddU_r_dU is not None:  # Ü_r = ddU_r + B U: U = U⁰ + J K⁻¹ B U, solved for U
+            model = self.model
+            U = np.linalg.solve(np.eye(model.n) - model.J @ model.K_inv @ rt.ddU_r_dU, U)
         V = lyapunov(self.model, self.gains, lm.M, rt.s1, s2, rt.q_tilde, theta_tilde)
         return Command(U, V, rt.U_r, theta_d, rt.lambda_d)
 
@@ -180,7 +183,9 @@ class RigidController(FlexibleController):
             sample, q=sample.theta, dq=sample.dtheta, tau_spring=np.zeros(n),
             dtheta=sample.dtheta,
         )
-        rt, lm = rigid_terms(self.rigid_model, self.constraints, self.gains, motor_side, ref)
+        rt, lm = rigid_terms(
+            self.rigid_model, self.constraints, self.gains, motor_side, ref, flexible=False
+        )
         g = self.gains
         V = float(0.5 * rt.s1 @ lm.M @ rt.s1 + g.gamma_1 * g.gamma_2 * rt.q_tilde @ rt.q_tilde)
         theta_d = ref.q_d[0] + self.model.K_inv @ rt.U_r

@@ -99,6 +99,7 @@ class TwoLinkControlKernel:
         self._K = tuple(float(x) for x in K.ravel())
         self._K_inv = tuple(float(x) for x in Ki.ravel())
         self._J = tuple(float(x) for x in J.ravel())
+        self._J_inv = tuple(float(x) for x in np.linalg.inv(J).ravel())
         self._gains = (float(gains.gamma_1), float(gains.gamma_2), float(gains.K_f))
         self._zero_J = (0.0, 0.0, 0.0)
         self._rigid_J = (self._J[0], self._J[1], self._J[3])  # M + J (symmetric J)
@@ -118,11 +119,11 @@ class TwoLinkControlKernel:
             qd = ref.q_d.ravel().tolist()
             (d01, d02, d11, d12, d21, d22, _, _, _, _) = qd
             out = self._terms(
-                q1, q2, v1, v2, tau1, tau2, w1, w2, th1, th2, sample, ref, qd, self._zero_J
+                q1, q2, v1, v2, tau1, tau2, w1, w2, th1, th2, sample, ref, qd, self._zero_J, True
             )
         except (_UnsupportedError, AttributeError, TypeError, ValueError):
             return None
-        (U1, U2, dU1, dU2, ddU1, ddU2, qt1, qt2, s11, s12, lam, M11, M12, M22) = out
+        (U1, U2, dU1, dU2, ddU1, ddU2, qt1, qt2, s11, s12, lam, M11, M12, M22, B) = out
         g1, g2, _ = self._gains
         ki11, ki12, ki21, ki22 = self._K_inv
         j11, j12, j21, j22 = self._J
@@ -141,6 +142,16 @@ class TwoLinkControlKernel:
         # U = J θ̈_r + U_r − γ₁ s₂  (K(θ_d − q_d) = U_r)
         Ua = (j11 * ddr1 + j12 * ddr2) + U1 - g1 * s21
         Ub = (j21 * ddr1 + j22 * ddr2) + U2 - g1 * s22
+        if B is not None:  # Ü_r = ddU_r + B U: solve (I − J K⁻¹ B) U = U⁰
+            b11, b12, b21, b22 = B
+            x11, x12 = j11 * ki11 + j12 * ki21, j11 * ki12 + j12 * ki22  # J K⁻¹
+            x21, x22 = j21 * ki11 + j22 * ki21, j21 * ki12 + j22 * ki22
+            a11 = 1.0 - (x11 * b11 + x12 * b21)
+            a12 = -(x11 * b12 + x12 * b22)
+            a21 = -(x21 * b11 + x22 * b21)
+            a22 = 1.0 - (x21 * b12 + x22 * b22)
+            dA = a11 * a22 - a12 * a21
+            Ua, Ub = (a22 * Ua - a12 * Ub) / dA, (a11 * Ub - a21 * Ua) / dA
         # V (6)
         e1, e2 = qt1 - tt1, qt2 - tt2
         V = (
@@ -160,11 +171,12 @@ class TwoLinkControlKernel:
             qd = ref.q_d.ravel().tolist()
             (d01, d02, _, _, _, _, _, _, _, _) = qd
             out = self._terms(
-                th1, th2, w1, w2, 0.0, 0.0, w1, w2, th1, th2, sample, ref, qd, self._rigid_J
+                th1, th2, w1, w2, 0.0, 0.0, w1, w2, th1, th2, sample, ref, qd, self._rigid_J,
+                False,
             )
         except (_UnsupportedError, AttributeError, TypeError, ValueError):
             return None
-        (U1, U2, _, _, _, _, qt1, qt2, s11, s12, lam, M11, M12, M22) = out
+        (U1, U2, _, _, _, _, qt1, qt2, s11, s12, lam, M11, M12, M22, _) = out
         g1, g2, _ = self._gains
         ki11, ki12, ki21, ki22 = self._K_inv
         V = 0.5 * ((s11 * M11 + s12 * M12) * s11 + (s11 * M12 + s12 * M22) * s12) + (
@@ -192,10 +204,12 @@ class TwoLinkControlKernel:
         ref: Reference,
         qd: list[float],
         mj: tuple[float, float, float],
+        flexible: bool,
     ) -> tuple:
         """:func:`.rigid.rigid_terms` in floats; ``mj`` is added to M (J for the rigid model).
 
-        Returns (U_r, U̇_r, Ü_r, q̃, s₁) flattened, λ_d (list, m), and (M₁₁, M₁₂, M₂₂).
+        Returns (U_r, U̇_r, Ü_r, q̃, s₁) flattened, λ_d (list, m), (M₁₁, M₁₂, M₂₂) and B of
+        Ü_r = ddU_r + B U (row-major 4-tuple, or None without a regulated set or ``flexible``).
         """
         a, alpha, beta, gA, gB, l1, l2 = self._arm
         k11, k12, k21, k22 = self._K
@@ -283,10 +297,12 @@ class TwoLinkControlKernel:
             mr1 = i11 * r1 + i12 * r2
             mr2 = i12 * r1 + i22 * r2
             rhs = []
+            kin = []  # per row: ∇̇g, ∇̈g
             for i, gr1, gr2, _, _ in rows:
                 nx, ny = self._planes[i]
                 dg1, dg2 = nx * dj11 + ny * dj21, nx * dj12 + ny * dj22
                 ddg1, ddg2 = nx * jdd11 + ny * jdd21, nx * jdd12 + ny * jdd22
+                kin.append((dg1, dg2, ddg1, ddg2))
                 rhs.append(
                     -2.0 * (dg1 * a1 + dg2 * a2) - (ddg1 * v1 + ddg2 * v2)
                     - (gr1 * mr1 + gr2 * mr2)
@@ -319,6 +335,76 @@ class TwoLinkControlKernel:
         ddC11 = ddh * v2 + 2.0 * dh * a2 + h * j2
         ddC12 = ddh * w12 + 2.0 * dh * al12 + h * (j1 + j2)
         ddC21 = -ddh * v1 - 2.0 * dh * a1 - h * j1
+        ddlam = B = None
+        if rows is not None and flexible:
+            # snap level (.rigid.link_motion): λ̈ = λ̈₀ + Λ U, Λ = −A⁻¹ ∇g M⁻¹ K J⁻¹
+            ji11, ji12, ji21, ji22 = self._J_inv
+            # ∇⃛g rows from J⃛_tip: columns l e⊥(φ), d³e⊥ = (φ̇³ − φ⃛) e − 3φ̇φ̈ e⊥
+            u1_, x1_ = v1 * v1 * v1 - j1, 3.0 * v1 * a1
+            j12_ = j1 + j2
+            u2_, x2_ = w12 * w12 * w12 - j12_, 3.0 * w12 * al12
+            X1, Y1 = u1_ * c1 + x1_ * sn1, u1_ * sn1 - x1_ * c1
+            X2, Y2 = u2_ * c12 + x2_ * s12, u2_ * s12 - x2_ * c12
+            t11, t12, t21, t22 = l1 * X1 + l2 * X2, l2 * X2, l1 * Y1 + l2 * Y2, l2 * Y2
+            # θ̈ at U = 0 and τ̈ = K(θ̈ − q̈)
+            tha1 = -(ji11 * tau1 + ji12 * tau2)
+            tha2 = -(ji21 * tau1 + ji22 * tau2)
+            ta1, ta2 = tha1 - a1, tha2 - a2
+            r1 = k11 * ta1 + k12 * ta2
+            r2 = k21 * ta1 + k22 * ta2
+            # − 2Ṁ q⁽³⁾ − M̈ q̈ − d²/dt²(C q̇ + G)
+            r1 -= 2.0 * (dM11 * j1 + dM12 * j2) + (ddM11 * a1 + ddM12 * a2) + (
+                (ddC11 * v1 + ddC12 * v2) + 2.0 * (dC11 * a1 + dC12 * a2)
+                + (C11 * j1 + C12 * j2) + ddG1
+            )
+            r2 -= 2.0 * dM12 * j1 + ddM12 * a1 + (
+                ddC21 * v1 + 2.0 * dC21 * a1 + C21 * j1 + ddG2
+            )
+            for (i, _, _, _, _), (dg1, dg2, ddg1, ddg2), dl in zip(rows, kin, dlam, strict=True):
+                lm_i = lam_meas[i]
+                r1 += lm_i * ddg1 + 2.0 * dl * dg1
+                r2 += lm_i * ddg2 + 2.0 * dl * dg2
+            mr1 = i11 * r1 + i12 * r2
+            mr2 = i12 * r1 + i22 * r2
+            # W = M⁻¹ K J⁻¹
+            kj11, kj12 = k11 * ji11 + k12 * ji21, k11 * ji12 + k12 * ji22
+            kj21, kj22 = k21 * ji11 + k22 * ji21, k21 * ji12 + k22 * ji22
+            W11, W12 = i11 * kj11 + i12 * kj21, i11 * kj12 + i12 * kj22
+            W21, W22 = i12 * kj11 + i22 * kj21, i12 * kj12 + i22 * kj22
+            rhs2, dw = [], []
+            for (i, gr1, gr2, _, _), (dg1, dg2, ddg1, ddg2) in zip(rows, kin, strict=True):
+                nx, ny = self._planes[i]
+                d3g1, d3g2 = nx * t11 + ny * t21, nx * t12 + ny * t22
+                rhs2.append(
+                    -3.0 * (dg1 * j1 + dg2 * j2) - 3.0 * (ddg1 * a1 + ddg2 * a2)
+                    - (d3g1 * v1 + d3g2 * v2) - (gr1 * mr1 + gr2 * mr2)
+                )
+                dw.append((gr1 * W11 + gr2 * W21, gr1 * W12 + gr2 * W22))  # (∇g W) row
+            kf2 = 1.0 + 2.0 * Kf
+            if len(rows) == 1:
+                ((_, gr1, gr2, _, _),) = rows
+                A = gr1 * (i11 * gr1 + i12 * gr2) + gr2 * (i12 * gr1 + i22 * gr2)
+                ddlam = (rhs2[0] / A,)
+                L1, L2 = -dw[0][0] / A, -dw[0][1] / A  # Λ (1 × 2)
+                B = (kf2 * gr1 * L1, kf2 * gr1 * L2, kf2 * gr2 * L1, kf2 * gr2 * L2)
+            else:
+                (_, ga1, ga2, _, _), (_, gb1, gb2, _, _) = rows
+                ua1, ua2 = i11 * ga1 + i12 * ga2, i12 * ga1 + i22 * ga2
+                ub1, ub2 = i11 * gb1 + i12 * gb2, i12 * gb1 + i22 * gb2
+                A11, A12 = ga1 * ua1 + ga2 * ua2, ga1 * ub1 + ga2 * ub2
+                A21, A22 = gb1 * ua1 + gb2 * ua2, gb1 * ub1 + gb2 * ub2
+                dA = A11 * A22 - A12 * A21
+                ddlam = (
+                    (A22 * rhs2[0] - A12 * rhs2[1]) / dA,
+                    (A11 * rhs2[1] - A21 * rhs2[0]) / dA,
+                )
+                (wa1, wa2), (wb1, wb2) = dw
+                La1, La2 = -(A22 * wa1 - A12 * wb1) / dA, -(A22 * wa2 - A12 * wb2) / dA
+                Lb1, Lb2 = -(A11 * wb1 - A21 * wa1) / dA, -(A11 * wb2 - A21 * wa2) / dA
+                B = (
+                    kf2 * (ga1 * La1 + gb1 * Lb1), kf2 * (ga1 * La2 + gb1 * Lb2),
+                    kf2 * (ga2 * La1 + gb2 * Lb1), kf2 * (ga2 * La2 + gb2 * Lb2),
+                )
 
         # q_r jets and s₁ (Section 3)
         qt1, qt2 = q1 - d01, q2 - d02
@@ -430,17 +516,18 @@ class TwoLinkControlKernel:
             dlt, ddlt = ref.dlambda_target, ref.ddlambda_target
             dlt = dlt.tolist() if dlt is not None else None
             ddlt = ddlt.tolist() if ddlt is not None else None
-            for (i, gr1, gr2, _, _), dl in zip(rows, dlam, strict=True):
+            kf2 = 1.0 + 2.0 * Kf
+            for k, (i, gr1, gr2, _, _) in enumerate(rows):
                 nx, ny = self._planes[i]
                 mu = Kf * lam_meas[i] - kf1 * lam[i]
-                dmu = (1.0 + 2.0 * Kf) * dl
-                ddmu = 0.0
+                dmu = kf2 * dlam[k]
+                ddmu = kf2 * ddlam[k] if ddlam is not None else 0.0
                 if dlt is not None:  # a prescribed profile: blend after t_f, ramp (18)
                     dmu -= 2.0 * kf1 * dlt[i]
-                    ddmu = -ddlt[i]
+                    ddmu -= 2.0 * kf1 * ddlt[i]
                 dg1, dg2 = nx * dj11 + ny * dj21, nx * dj12 + ny * dj22
                 dU1 += mu * dg1 + gr1 * dmu
                 dU2 += mu * dg2 + gr2 * dmu
                 ddU1 += mu * (nx * jdd11 + ny * jdd21) + 2.0 * dg1 * dmu + gr1 * ddmu
                 ddU2 += mu * (nx * jdd12 + ny * jdd22) + 2.0 * dg2 * dmu + gr2 * ddmu
-        return (U1, U2, dU1, dU2, ddU1, ddU2, qt1, qt2, s11, s12_, lam, M11, M12, M22)
+        return (U1, U2, dU1, dU2, ddU1, ddU2, qt1, qt2, s11, s12_, lam, M11, M12, M22, B)

@@ -20,10 +20,15 @@ derivative of the link equation together with the constraint at jerk level,
 
     M q⁽³⁾ = τ̇ + ∇̇gᵀλ + ∇gᵀλ̇ − Ṁq̈ − Ċq̇ − Cq̈ − Ġ,    ∇g q⁽³⁾ + 2∇̇g q̈ + ∇̈g q̇ = 0,
 
-(λ̇ = A⁻¹(−2∇̇g q̈ − ∇̈g q̇ − ∇g M⁻¹r), A the Delassus matrix), state only. The force terms
-∇gᵀμ, μ = K_fλ − (1 + K_f)λ_d, of U_c enter U̇_r, Ü_r with μ̇ = K_fλ̇ − (1 + K_f)λ̇* and
-μ̈ = −λ̈*: λ_d's rate is taken as its target's λ̇* (the A⁻¹b part of (15) held over the
-sample), and λ̈ as λ̈* (the closed loop's λ = λ* of (16)), since λ̈ depends on U itself.
+(λ̇ = A⁻¹(−2∇̇g q̈ − ∇̈g q̇ − ∇g M⁻¹r), A the Delassus matrix), state only; one order up, the
+snap-level constraint gives λ̈ = λ̈₀ + Λ U, affine in the motor torque through τ̈ = K(θ̈ − q̈),
+θ̈ = J⁻¹(U − τ), with Λ = −A⁻¹∇g M⁻¹K J⁻¹. With θ̃ evaluated at λ_d = λ* (below), (15) reads
+λ_d = 2λ* − λ + A⁻¹g̈/(1 + K_f), g̈ = ∇g q̈ + ∇̇g q̇ the model's constraint acceleration, which
+vanishes with all its rates on a persistent contact; so the force terms ∇gᵀμ of U_c,
+μ = K_fλ − (1 + K_f)λ_d, have μ̇ = (1 + 2K_f)λ̇ − 2(1 + K_f)λ̇* and μ̈ = (1 + 2K_f)λ̈ −
+2(1 + K_f)λ̈*. Ü_r is then affine in U, Ü_r = Ü_r⁰ + B U (``RigidTerms.ddU_r_dU``), and U of (4)
+solves (I − J K⁻¹ B) U = U⁰ (:meth:`.FlexibleController.compute`): the closed loop is exactly
+passive in continuous time on constrained phases too (test/test_controller.py).
 
 Desired contact force (12), in its general form (15): λ_d = λ* + A⁻¹ b / (1 + K_f), with the
 Delassus matrix A = ∇g M⁻¹ ∇gᵀ of the regulated set, b = ∇̇g q̇ − ∇g M⁻¹ F the free constraint
@@ -78,6 +83,8 @@ class LinkMotion:
     dG: Array
     ddG: Array
     dlambda: Array  # λ̇ on the regulated set from the jerk-level constraint (empty without one)
+    ddlambda0: Array | None = None  # λ̈ = ddlambda0 + ddlambda_dU @ U (snap level), (p,)
+    ddlambda_dU: Array | None = None  # (p, n)
 
 
 @dataclass(frozen=True, slots=True)
@@ -92,6 +99,8 @@ class RigidTerms:
     lambda_d: Array  # (m,) desired force of (15)/(18) on the regulated set [N]
     P_q: Array  # measured generalised contact force ∇gᵀλ on the regulated set
     P_d: Array
+    #: Ü_r = ddU_r + ddU_r_dU @ U on a regulated set (λ̈ depends on U), else None
+    ddU_r_dU: Array | None = None
 
 
 def link_motion(
@@ -99,11 +108,14 @@ def link_motion(
     sample: Sample,
     constraints: HalfPlaneSet | None = None,
     regulated: tuple[int, ...] = (),
+    *,
+    snap: bool = False,
 ) -> LinkMotion:
     """q̈ and q⁽³⁾ from the link equation of (1) with measured spring torque (NOTES 6).
 
     On the ``regulated`` constraints (persistent contacts), the measured force λ enters q̈ and
-    the jerk-level constraint gives q⁽³⁾ and λ̇ together (see the module docstring).
+    the jerk-level constraint gives q⁽³⁾ and λ̇ together; with ``snap`` also λ̈, affine in the
+    motor torque U through θ̈ = J⁻¹(U − τ) (see the module docstring).
     """
     q, dq = sample.q, sample.dq
     tau = sample.tau_spring  # K(θ − q)
@@ -137,7 +149,25 @@ def link_motion(
         dlam = np.zeros(0)
     d3q = Minv @ r
     _, _, ddC = model.C_jet(q, dq, ddq, d3q)
-    return LinkMotion(q, dq, ddq, d3q, M, dM, ddM, C, dC, ddC, G, dG, ddG, dlam)
+    ddlam0 = ddlam_dU = None
+    if D is not None and snap:
+        # M q⁽⁴⁾ = r₂ + ∇gᵀλ̈ (second derivative of the link equation) with
+        # ∇g q⁽⁴⁾ + 3∇̇g q⁽³⁾ + 3∇̈g q̈ + ∇⃛g q̇ = 0; τ̈ = K(θ̈ − q̈), θ̈ = J⁻¹(U − τ)
+        d3D = constraints.d3grad_gap(model, q, dq, ddq, d3q)[rows]
+        Jinv = np.linalg.inv(model.J)
+        dd_n = ddC @ dq + 2.0 * dC @ ddq + C @ d3q + ddG  # d²/dt² (C q̇ + G)
+        r2 = (
+            model.K @ (-Jinv @ tau - ddq)  # τ̈ at U = 0
+            + ddD.T @ lam + 2.0 * dD.T @ dlam
+            - 2.0 * dM @ d3q - ddM @ ddq - dd_n
+        )
+        ddlam0 = np.linalg.solve(
+            A, -3.0 * dD @ d3q - 3.0 * ddD @ ddq - d3D @ dq - D @ (Minv @ r2)
+        )
+        ddlam_dU = -np.linalg.solve(A, D @ Minv @ model.K @ Jinv)
+    return LinkMotion(
+        q, dq, ddq, d3q, M, dM, ddM, C, dC, ddC, G, dG, ddG, dlam, ddlam0, ddlam_dU
+    )
 
 
 def rigid_terms(
@@ -146,8 +176,14 @@ def rigid_terms(
     gains: Gains,
     sample: Sample,
     ref: Reference,
+    *,
+    flexible: bool = True,
 ) -> tuple[RigidTerms, LinkMotion]:
-    """U_r of (5) for the reference's law, with U̇_r, Ü_r and λ_d of (15)/(18)."""
+    """U_r of (5) for the reference's law, with U̇_r, Ü_r and λ_d of (15)/(18).
+
+    ``flexible``: U drives the motors of a flexible arm, so Ü_r carries its part affine in U
+    (``ddU_r_dU``); False for the rigid baseline, which needs no Ü_r.
+    """
     g1, g2 = gains.gamma_1, gains.gamma_2
     S = ref.force_set
     m = constraints.m
@@ -160,7 +196,9 @@ def rigid_terms(
     else:
         grad = None
         P_q = np.zeros(model.n)
-    lm = link_motion(model, sample, constraints, tuple(S) if grad is not None else ())
+    lm = link_motion(
+        model, sample, constraints, tuple(S) if grad is not None else (), snap=flexible
+    )
 
     qd = ref.q_d
     q_tilde = lm.q - qd[0]
@@ -211,15 +249,21 @@ def rigid_terms(
         lambda_d[list(S)] = lam_d_S
         P_d = grad.T @ lam_d_S
         U_r = U_r - (1.0 + Kf) * P_d + Kf * P_q
-        # force terms ∇g(q)ᵀμ, μ = K_f λ − (1 + K_f) λ_d: μ̇ = K_f λ̇ − (1 + K_f) λ̇*, μ̈ = −λ̈*
-        # (λ̇ from the jerk-level constraint; λ̇_d ≈ λ̇*, λ̈ ≈ λ̈*: see the module docstring)
+        # force terms ∇g(q)ᵀμ, μ = K_f λ − (1 + K_f) λ_d = (1 + 2K_f) λ − 2(1 + K_f) λ* − A⁻¹g̈
+        # (module docstring): μ̇ and μ̈ from λ̇, λ̈ of the persistent contact and λ̇*, λ̈*
+        kf2 = 1.0 + 2.0 * Kf
         mu = Kf * lam_meas - (1.0 + Kf) * lam_d_S
-        dmu = (1.0 + 2.0 * Kf) * lm.dlambda
-        ddmu = np.zeros(len(S))
+        dmu = kf2 * lm.dlambda
+        ddmu = kf2 * lm.ddlambda0 if lm.ddlambda0 is not None else np.zeros(len(S))
         if ref.dlambda_target is not None:  # a prescribed profile: blend after t_f, ramp (18)
             dmu = dmu - 2.0 * (1.0 + Kf) * ref.dlambda_target[list(S)]
-            ddmu = -ref.ddlambda_target[list(S)]
+            ddmu = ddmu - 2.0 * (1.0 + Kf) * ref.ddlambda_target[list(S)]
         ddgrad = constraints.ddgrad_gap(model, lm.q, lm.dq, lm.ddq)[list(S)]
         dU_r = dU_r + dgrad.T @ mu + grad.T @ dmu
         ddU_r = ddU_r + ddgrad.T @ mu + 2.0 * dgrad.T @ dmu + grad.T @ ddmu
+        if lm.ddlambda_dU is not None:
+            ddU_r_dU = kf2 * grad.T @ lm.ddlambda_dU
+            return RigidTerms(
+                U_r, dU_r, ddU_r, q_tilde, s1, lambda_d, P_q, P_d, ddU_r_dU
+            ), lm
     return RigidTerms(U_r, dU_r, ddU_r, q_tilde, s1, lambda_d, P_q, P_d), lm

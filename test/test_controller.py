@@ -270,3 +270,74 @@ def test_jerk_level_constraint_gives_q3_and_lambda_rate(setup, seed):
     D_c = constraints.grad_gap(model, lm.q)[[floor]]
     missed = np.linalg.solve(lm.M, D_c.T @ lm.dlambda)
     assert np.abs(missed).max() > 1e3 * RTOL * np.abs(lm.d3q).max()
+
+
+def _smoothstep7(x):
+    x = min(max(x, 0.0), 1.0)
+    return (
+        35 * x**4 - 84 * x**5 + 70 * x**6 - 20 * x**7,
+        140 * x**3 - 420 * x**4 + 420 * x**5 - 140 * x**6,
+        420 * x**2 - 1680 * x**3 + 2100 * x**4 - 840 * x**5,
+    )
+
+
+@pytest.mark.parametrize("fast", [False, True], ids=["generic", "kernel"])
+def test_closed_loop_V_nonincreasing_on_constrained_motion(setup, fast):
+    """Prop. 2 and (6): sliding on the floor under U_c with a C³ force ramp λ*: 3 → 10 N.
+
+    The closed loop (1), (4), (5) with λ from the acceleration-level constraint, integrated by
+    DOP853 (rtol 1e-10); V must not increase beyond the integrator's error (1e-12 · V₀). With
+    λ̈ taken as λ̈* instead of solving for U (the previous law), V rose by 0.016 from V₀ = 0.073.
+    """
+    cfg, model, constraints, plan, _ = setup
+    ctrl = FlexibleController(model, constraints, cfg.control, fast=fast)
+    floor, m, n = 0, constraints.m, model.n
+    T_b, lam0, lam1 = 0.3, 3.0, 10.0
+
+    def ref_at(t):
+        pj = plan.projected(3.0 + t, (floor,))
+        sg, dsg, ddsg = _smoothstep7(t / T_b)
+        lam, dlam, ddlam = np.zeros(m), np.zeros(m), np.zeros(m)
+        lam[floor] = lam0 + (lam1 - lam0) * sg
+        dlam[floor] = (lam1 - lam0) * dsg / T_b
+        ddlam[floor] = (lam1 - lam0) * ddsg / T_b**2
+        return Reference(t, plan.joint_jet(pj), Law.CONSTRAINED, None, (floor,), lam,
+                         pj[0].copy(), pj[0].copy(), dlam, ddlam)
+
+    def contact(x):
+        q, th, dq = x[:n], x[n : 2 * n], x[2 * n : 3 * n]
+        tau = model.K @ (th - q)
+        D = constraints.grad_gap(model, q)[[floor]]
+        dD = constraints.dgrad_gap(model, q, dq)[[floor]]
+        Minv = np.linalg.inv(model.M(q))
+        free = tau - model.C(q, dq) @ dq - model.G(q)
+        lam = np.linalg.solve(D @ Minv @ D.T, -dD @ dq - D @ Minv @ free)
+        s = _sample(model, constraints, x, 0.0)
+        full = np.zeros(m)
+        full[floor] = lam[0]
+        return s, full, Minv @ (free + D.T @ lam), tau
+
+    def command(t, x):
+        from dataclasses import replace
+
+        s, lam, ddq, tau = contact(x)
+        return ctrl.compute(replace(s, t=t, lambda_=lam), ref_at(t)), ddq, tau
+
+    def f(t, x):
+        cmd, ddq, tau = command(t, x)
+        ddth = np.linalg.solve(model.J, cmd.U - tau)
+        return np.concatenate([x[2 * n : 3 * n], x[3 * n :], ddq, ddth])
+
+    r0 = ref_at(0.0)
+    q0 = r0.q_d[0]
+    D0 = constraints.grad_gap(model, q0)[[floor]]
+    dq0 = r0.q_d[1] - D0.T @ np.linalg.solve(D0 @ D0.T, D0 @ r0.q_d[1])
+    x = np.concatenate([q0, q0, dq0, dq0])
+    th0 = command(0.0, x)[0].theta_d + 1e-3  # start off the motor reference: V₀ ≈ 0.07
+    x0 = np.concatenate([q0, th0, dq0, dq0])
+    ts = np.linspace(0.0, 0.4, 401)
+    sol = solve_ivp(f, (0.0, 0.4), x0, method="DOP853", rtol=1e-10, atol=1e-12, t_eval=ts)
+    assert sol.success
+    V = np.array([command(t, sol.y[:, k])[0].V for k, t in enumerate(ts)])
+    assert V[-1] < 1e-3 * V[0]  # the errors converge: the check is not vacuous
+    assert np.diff(V).max() <= 1e-12 * V[0], np.diff(V).max()

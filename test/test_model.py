@@ -191,3 +191,16 @@ def test_ik_unreachable_target_raises_clear_error(lengths: tuple, target: tuple)
     reason = "not a finite point" if np.isnan(target).any() else "distance"
     with pytest.raises(ValueError, match=rf"tip target .* is unreachable: {reason}"):
         arm.ik(np.array(target), elbow=-1.0)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_tip_jacobian_second_and_third_derivatives_along_motion(arm: TwoLinkArm, seed: int) -> None:
+    qt = motion(seed)
+    for t in (0.0, 0.4):
+        q, dq, ddq, d3q = qt.jet(t, 3)
+
+        def dd(s: float) -> np.ndarray:
+            return arm.ddjac_tip(*qt.jet(s, 2))
+
+        assert_fd_close(arm.d3jac_tip(q, dq, ddq, d3q), central_difference(dd, t, EPS_JET),
+                        RTOL_JET, "J⃛_tip")

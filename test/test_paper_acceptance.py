@@ -7,14 +7,19 @@ Tolerances and why:
   plant is stepped by Moreau–Jean (first order) under a zero-order-hold command, so V does not
   reach 0 on moving phases but settles at ~1e-7 (h = 1 ms), a floor that shrinks ~15× when h is
   halved. Increments above 1e-9 per sample (1 % of that floor) would be real increases. On
-  constrained phases this holds once the force target is steady: during the C³ force blend
-  that follows t_f (task.slide_duration) the held-force approximation of U̇_r, Ü_r lets V rise
-  by up to ~1e-6 (a known limitation, see rigid.py), so that window is excluded;
+  constrained phases this holds once the force target is steady. During the C³ force blend
+  that follows t_f (task.slide_duration) the law is exactly passive in continuous time
+  (test_controller.py: V̇ ≤ 0 along DOP853 with λ̇, λ̈ of the persistent contact), but the
+  zero-order hold over the fast motor–spring mode (√(K/J) h ≈ 0.14) lets V rise by ~1e-6 at
+  h = 1 ms; that window is checked separately: its rise must shrink at least as the first-order
+  scheme's error (×2) when h is halved (measured ×3), i.e. it is discretisation, not the law;
 - V(τ₀ᵏ) bounded and not increasing: every cycle's V(τ₀) ≤ its first-round value, the mean of
   rounds 4–6 within 10 % of that of rounds 2–3 (no growth), spread ≤ 30 % (bounded regime).
 """
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -86,3 +91,29 @@ def test_theorem1_V_tau0_bounded_not_increasing(paper_run):
         # within ~±15 % from one cycle to the next; its late mean stays at the early one's
         assert V[3:].mean() <= 1.1 * V[1:3].mean(), V
         assert V[1:].max() <= 1.3 * V[1:].min(), V  # a stationary, bounded regime
+
+
+def _blend_rise(res, cfg, t_lo, t_hi):
+    """Total increase of V over the force-blend windows after t_f starting in [t_lo, t_hi)."""
+    ph, t = res.phase, res.t
+    ic = PHASES.index("constrained")
+    n_blend = round(cfg.control.task.slide_duration / cfg.sim.integrator.h)
+    total = 0.0
+    for a in np.flatnonzero((ph[1:] == ic) & (ph[:-1] != ic)) + 1:
+        if t_lo <= t[a] < t_hi:
+            dV = np.diff(res.V[a + 1 : a + 1 + n_blend])
+            total += dV[dV > 0].sum()
+    return total
+
+
+def test_V_rise_in_force_blends_is_discretisation(paper_run, tmp_path):
+    res, _, cfg = paper_run
+    rise_h = _blend_rise(res, cfg, 10.0, 17.3)  # round 2: floor and corner blends
+    text = Path(CONFIG).read_text().replace("h: 0.001", "h: 0.0005")
+    assert text != Path(CONFIG).read_text()
+    (tmp_path / "half.yaml").write_text(text)
+    cfg2 = load_run_config(tmp_path / "half.yaml")
+    res2 = simulate(cfg2, 17.3)
+    rise_h2 = _blend_rise(res2, cfg2, 10.0, 17.3)
+    assert 0.0 < rise_h <= 3e-6, rise_h
+    assert rise_h2 <= rise_h / 2.0, (rise_h, rise_h2)
