@@ -203,6 +203,11 @@ class Polygon:
                 raise ValueError(f"Polygon.project_on: face {i} out of range 0..{self.m - 1}")
         return self._project_on(J, tuple(faces))
 
+    def project_on_valid(self, J: Jet, faces: tuple[int, ...]) -> Jet:
+        """:meth:`project_on` for a jet already validated (finite float (r+1, 2) array) and
+        faces in range: the per-step path, without re-checking its input."""
+        return self._project_on(J, faces)
+
     def project(self, p_jet: ArrayLike, tol: float = 1e-12) -> tuple[Jet, tuple[int, ...]]:
         """Euclidean projection of the jet's point on Φ, with its jet, and the tight set.
 

@@ -134,6 +134,7 @@ class PhaseMachine:
         self.nu_p = np.asarray(self.control.nu_p, dtype=float)
         self.C_2 = self.task.C_2
         self.names = self.plan.constraints.names
+        self._steady_targets: dict[tuple[int, ...], tuple[Array, Array, Array]] = {}
 
     # -- public ----------------------------------------------------------------------------------
     def round_at(self, t: float) -> int:
@@ -340,10 +341,22 @@ class PhaseMachine:
         the others keep C₂ (default ν_p).
         """
         m = len(self.names)
+        fb = self._force_blend
+        if self.phase is not Phase.DETACH and not (
+            self.phase is Phase.CONSTRAINED and fb is not None and t < fb[1]
+        ):  # steady: ν_p on the active set, read-only arrays shared between samples
+            steady = self._steady_targets.get(self.active)
+            if steady is None:
+                lam, zero = np.zeros(m), np.zeros(m)
+                for i in self.active:
+                    lam[i] = self.nu_p[i]
+                lam.setflags(write=False)
+                zero.setflags(write=False)
+                steady = self._steady_targets[self.active] = (lam, zero, zero)
+            return steady
         lam, dlam, ddlam = np.zeros(m), np.zeros(m), np.zeros(m)
         for i in self.active:
             lam[i] = self.nu_p[i]
-        fb = self._force_blend
         if self.phase is Phase.CONSTRAINED and fb is not None and t < fb[1]:
             T = fb[1] - fb[0]
             sg, dsg, ddsg = _smoothstep7((t - fb[0]) / T)

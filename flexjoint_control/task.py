@@ -148,6 +148,7 @@ class TaskPlan:
         self._frames: dict[tuple[int, ...], FaceFrame] = {}
         self._nominal_t: float | None = None
         self._nominal: Array = np.zeros((JET_ORDER + 1, 2))
+        self._event_cache: tuple[int, Event] | None = None
         self.events_in_period = self._schedule()
         self._check_reachable()
 
@@ -168,7 +169,9 @@ class TaskPlan:
 
     def projected(self, t: float, S: tuple[int, ...]) -> Array:
         """Jet of the nominal projected onto the face S (the orbit of (ii), Section 3.2)."""
-        return self.polygon.project_on(self.nominal(t), S)
+        if S and not all(0 <= i < self.polygon.m for i in S):
+            return self.polygon.project_on(self.nominal(t), S)  # raises naming the face
+        return self.polygon.project_on_valid(self.nominal(t), S)
 
     def tight_set(self, t: float) -> tuple[int, ...]:
         return self.polygon.project(self.nominal(t)[:1], tol=1e-12)[1]
@@ -237,6 +240,14 @@ class TaskPlan:
 
     def event_at(self, index: int) -> Event:
         """The index-th event of the infinite periodic schedule, in absolute time."""
+        cached = self._event_cache
+        if cached is not None and cached[0] == index:
+            return cached[1]
+        ev = self._event_at(index)
+        self._event_cache = (index, ev)
+        return ev
+
+    def _event_at(self, index: int) -> Event:
         k, i = divmod(index, len(self.events_in_period))
         e = self.events_in_period[i]
         shift = k * self.period
