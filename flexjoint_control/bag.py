@@ -347,16 +347,36 @@ class _McapFile:
         self.write(MAGIC + _record(OP_HEADER, header))
 
     def write(self, data: bytes | bytearray) -> None:
+        """Append ``data`` whole, or raise OSError with the file cut back to where it was
+        (disk full, file size limit: a partly written record is never left behind)."""
         fh = self._fh
         if fh is None:
             raise OSError(errno.EBADF, "the bag file is already closed")
         view = memoryview(data)
-        while view:
-            n = fh.write(view)
-            if n is None or n <= 0:
-                raise OSError("short write")
-            view = view[n:]
+        try:
+            while view:
+                n = fh.write(view)
+                if n is None or n <= 0:
+                    raise OSError(errno.EIO, "short write")
+                view = view[n:]
+        except OSError:
+            self.truncate(self.offset)
+            raise
         self.offset += len(data)
+
+    def truncate(self, offset: int) -> None:
+        """Cut the file back to ``offset`` (a record boundary) and write on from there; if even
+        that fails, close it (what is before the partial record stays readable)."""
+        fh = self._fh
+        if fh is None:
+            return
+        try:
+            fh.truncate(offset)
+            fh.seek(offset)
+        except OSError:
+            self.close()
+        else:
+            self.offset = offset
 
     def add_schema(self, schema_id: int, name: str, encoding: str, data: bytes) -> None:
         body = _U16.pack(schema_id) + _string(name) + _string(encoding) + _U32.pack(len(data))
@@ -413,8 +433,8 @@ class _McapFile:
     def finish(self) -> None:
         """Data end, summary (schemas, channels, statistics, chunk indexes, metadata index),
         summary offsets, footer; fsync and close."""
-        self.write(_record(OP_DATA_END, _U32.pack(0)))  # no data CRC, as rosbag2's default
-        summary_start = self.offset
+        data_end = _record(OP_DATA_END, _U32.pack(0))  # no data CRC, as rosbag2's default
+        summary_start = self.offset + len(data_end)
         groups: list[tuple[int, list[bytes]]] = [
             (OP_SCHEMA, self.schemas),
             (OP_CHANNEL, self.channels),
@@ -434,7 +454,7 @@ class _McapFile:
         body = b"".join(summary + offsets)
         footer_head = _FOOTER.pack(OP_FOOTER, 20, summary_start, summary_offset_start, 0)[:-4]
         crc = zlib.crc32(footer_head, zlib.crc32(body))
-        self.write(body + footer_head + _U32.pack(crc) + MAGIC)
+        self.write(data_end + body + footer_head + _U32.pack(crc) + MAGIC)  # all or nothing
         self.close(fsync=True)
 
     def _statistics(self) -> bytes:
@@ -536,8 +556,13 @@ def _write_metadata_yaml(directory: Path, info: Mapping[str, Any]) -> None:
     """Atomically replace ``directory/metadata.yaml``."""
     text = _yaml_text({"rosbag2_bagfile_information": info}) + "\n"
     tmp = directory / "metadata.yaml.tmp"
-    with open(tmp, "w", encoding="utf-8") as fh:
-        fh.write(text)
+    try:
+        with open(tmp, "w", encoding="utf-8") as fh:
+            fh.write(text)
+    except OSError:
+        with contextlib.suppress(OSError):  # disk full: no partial file left behind
+            tmp.unlink()
+        raise
     os.replace(tmp, directory / "metadata.yaml")
 
 
@@ -583,6 +608,15 @@ class BagWriter:
     Messages are stored in call order; ``close`` writes the MCAP summary and the final
     metadata.yaml and may be called any number of times (also from a signal handler that
     interrupted a ``write``: the interrupted message is dropped, nothing else).
+
+    A failed write (disk full, file size limit, I/O error) stops the writer: the chunk being
+    written is cut off the file (its messages are lost, counted in ``lost_messages``), the
+    BagError raised says so, is kept as ``failure`` and is raised again by every later write.
+    ``close`` then finalizes the bag with everything already on disk (truncating the failed
+    chunk made room for the small summary, ``finalized`` is True); if even that fails it
+    raises BagError and leaves the file ending after its last complete chunk, which
+    :class:`BagReader` reads and :func:`repair` (``flexjoint bag-repair``) completes once there
+    is space.
     """
 
     def __init__(
@@ -625,6 +659,9 @@ class BagWriter:
         self._closed = False
         self._flushing = False
         self._close_pending = False
+        self.failure: BagError | None = None  # the write error that stopped the writer
+        self.lost_messages = 0  # messages of the chunk whose write failed (never on disk)
+        self.finalized = False  # close() wrote the MCAP summary
         try:
             self._write_metadata()
         except BagError:
@@ -924,27 +961,30 @@ class BagWriter:
                 return
             triples = np.frombuffer(self._idx, dtype=np.uint64).reshape(-1, 3)
             indexes: dict[int, bytes] = {}
+            counts: list[tuple[_Channel, int]] = []
             for ch in self._channels:
                 pairs = triples[triples[:, 0] == ch.id, 1:]
                 if pairs.shape[0]:
                     indexes[ch.id] = pairs.tobytes()
-                    ch.count += pairs.shape[0]
+                    counts.append((ch, pairs.shape[0]))
             del triples
             self._file.write_chunk(self._buf, self._chunk_start, self._chunk_end, indexes)
+            for ch, n in counts:  # on disk now
+                ch.count += n
             self._buf = bytearray()
             self._idx = array("Q")
             self._committed = 0
             self._chunk_start, self._chunk_end = _MAX_TIME, 0
             if time.monotonic() >= self._metadata_due:
-                self._write_metadata()
+                self._write_metadata(raw=True)
         except OSError as exc:
-            raise self._io_error(exc) from None
+            raise self._fail(exc) from None
         finally:
             self._flushing = False
         if self._close_pending:
             self.close()
 
-    def _write_metadata(self, *, to_disk: bool = True) -> None:
+    def _write_metadata(self, *, to_disk: bool = True, raw: bool = False) -> None:
         f = self._file
         n = sum(f.counts.values())
         files = [(self.mcap_path.name, n, f.start, f.end)]
@@ -959,29 +999,86 @@ class BagWriter:
         try:
             _write_metadata_yaml(self.path, self._metadata)
         except OSError as exc:
+            if raw:
+                raise
             raise self._io_error(exc) from None
 
     def close(self) -> None:
-        """Write the open chunk, the MCAP summary and the final metadata.yaml. Idempotent."""
+        """Write the open chunk, the MCAP summary and the final metadata.yaml. Idempotent.
+
+        BagError if the open chunk cannot be written (the bag is then finalized without it) or
+        the bag cannot be finalized (see the class docstring)."""
         if self._closed:
             return
         if self._flushing:  # called from a signal handler during a chunk write: finish after it
             self._close_pending = True
             return
         self._closed = True
+        failed_now = False  # the last chunk's write failed: the caller learns it here
         try:
-            self._flush_chunk()
-            self._write_metadata(to_disk=False)
-            self._file.add_metadata(
-                "rosbag2", {"serialized_metadata": _yaml_text(self._metadata)}
-            )
-            self._file.finish()
-            self._write_metadata()
-        except OSError as exc:
-            raise self._io_error(exc) from None
+            if self.failure is None:
+                try:
+                    self._flush_chunk()
+                except BagError:
+                    failed_now = True
+            self._finalize()
         finally:
             self._file.close()
             self._by_name.clear()
+        if failed_now:
+            raise BagError(f"{self.failure}; the bag is finalized with what reached the disk")
+
+    def _finalize(self) -> None:
+        """The MCAP summary and the final metadata.yaml (after a failure too: the bag then holds
+        what reached the disk)."""
+        f = self._file
+        data_end = f.offset  # after the last complete chunk
+        try:
+            if f.closed:
+                raise OSError(errno.EBADF, "the file could not be cut back after a failed write")
+            self._write_metadata(to_disk=False)
+            f.add_metadata("rosbag2", {"serialized_metadata": _yaml_text(self._metadata)})
+            f.finish()
+        except OSError as exc:
+            f.truncate(data_end)
+            f.close()
+            with contextlib.suppress(BagError):
+                self._write_metadata()  # what the complete chunks hold, if there is room
+            n = sum(ch.count for ch in self._channels)
+            cause = f"after {self.failure}" if self.failure is not None else "on close"
+            raise BagError(
+                f"bag {self.path} could not be finalized ({exc.strerror or exc}) {cause}; it is "
+                f"left incomplete: the {n} messages of its complete chunks are readable, and "
+                f"`flexjoint bag-repair {self.path}` completes it once there is space"
+            ) from None
+        self.finalized = True
+        try:
+            self._write_metadata()
+        except BagError as exc:
+            raise BagError(
+                f"{exc}: the MCAP file is complete but metadata.yaml is out of date; "
+                f"`flexjoint bag-repair {self.path}` rewrites it"
+            ) from None
+
+    def _fail(self, exc: OSError) -> BagError:
+        """A write failed: the writer stops. The open chunk (already cut off the file) is
+        dropped; every later write raises the returned error again."""
+        lost = len(self._idx) // 3
+        self.lost_messages += lost
+        self._buf = bytearray()
+        self._idx = array("Q")
+        self._committed = 0
+        self._chunk_start, self._chunk_end = _MAX_TIME, 0
+        self._by_name.clear()  # write() -> _unknown() -> _check_open(): raises the failure
+        name = errno.errorcode.get(exc.errno or 0, "")
+        on_disk = sum(ch.count for ch in self._channels)
+        self.failure = BagError(
+            f"writing bag {self.path} failed: {exc.strerror or exc}"
+            + (f" ({name})" if name else "")
+            + f"; recording stopped with {on_disk} messages on disk"
+            + (f", the {lost} of the chunk being written lost" if lost else "")
+        )
+        return self.failure
 
     def __enter__(self) -> BagWriter:
         return self
@@ -998,9 +1095,21 @@ class BagWriter:
         """Messages written so far (on disk or in the open chunk)."""
         return sum(ch.count for ch in self._channels) + len(self._idx) // 3
 
+    @property
+    def on_disk(self) -> dict[str, int]:
+        """Messages per topic in the chunks written to the file."""
+        return {ch.topic: ch.count for ch in self._channels}
+
+    @property
+    def end_time_ns(self) -> int:
+        """The latest log time in the chunks written to the file (0 if none)."""
+        return self._file.end
+
     # -- errors --
 
     def _check_open(self) -> None:
+        if self.failure is not None:
+            raise BagError(str(self.failure))
         if self._closed:
             raise BagError(f"bag {self.path} is closed")
 

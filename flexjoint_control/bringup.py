@@ -68,8 +68,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="start the simulator (sim) or use an arm already publishing (external)")
     p.add_argument("--domain-id", type=int, default=None,
                    help="ROS_DOMAIN_ID of the nodes (default: the environment's)")
-    p.add_argument("--discovery-range", choices=("localhost", "subnet"), default="localhost",
-                   help="ROS_AUTOMATIC_DISCOVERY_RANGE (default localhost)")
+    p.add_argument("--discovery-range", choices=("localhost", "subnet", "system_default"),
+                   default="localhost",
+                   help="ROS_AUTOMATIC_DISCOVERY_RANGE of the nodes (default localhost, whatever "
+                   "the environment says; ROS_STATIC_PEERS passes through)")
     p.add_argument("--timeout", type=float, default=None,
                    help="wall-clock safety timeout [s] (default 60 + 3 x duration)")
     p.add_argument("--priority", type=int, default=None,

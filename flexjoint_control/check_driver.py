@@ -70,7 +70,7 @@ Checks
     sequence is part of every run.
 
 Discovery stays on this machine (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) unless the
-environment sets the range (a driver on another computer: README, "Swapping in a real driver").
+environment sets the range (a driver on another computer: README, "Running across machines").
 ROS is imported only when the check runs (this module is core code: ``flexjoint --help`` and
 the analysis functions work without ROS). The analysis is pure functions of a
 :class:`Recording` (tested on synthetic data); the probe that fills it is :func:`run`.
@@ -1419,7 +1419,7 @@ def run(args: argparse.Namespace, out: Callable[[str], None] = print) -> int:
     from rclpy.executors import ExternalShutdownException
 
     # this machine only unless the environment says otherwise (ROS_AUTOMATIC_DISCOVERY_RANGE,
-    # ROS_STATIC_PEERS: README, "Swapping in a real driver")
+    # ROS_STATIC_PEERS: README, "Running across machines")
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     rclpy.init(args=["check_driver"])
     probe = None

@@ -68,11 +68,39 @@ def _run(args: argparse.Namespace) -> int:
     try:
         res = simulate(cfg, args.duration, law=args.controller, progress=not args.quiet,
                        sink=sink)
-    finally:
         if sink is not None:
             sink.close()
+    except BagError as exc:  # only the sink raises it: the bag could not be written
+        if sink is None:
+            raise
+        return _recording_failed(sink, exc)
+    finally:
+        if sink is not None:
+            try:
+                sink.close()  # done already, unless the run raised (e.g. Ctrl-C)
+            except BagError as exc:  # another exception is on its way: say this one too
+                print(f"flexjoint run: {exc}", file=sys.stderr)
     _print_summary(res, sink)
     return 0 if res.status == "ok" else 1
+
+
+def _recording_failed(sink, exc: Exception, command: str = "run") -> int:
+    """Writing the bag failed mid-run (disk full, file size limit, I/O error): the run stops,
+    the bag keeps what reached the disk (finalized if its summary fits); exit status 1."""
+    from .bag import BagError
+
+    try:
+        sink.close()  # finalizes what reached the disk (nothing to do if already closed)
+    except BagError as final:
+        exc = final
+    writer = sink.writer
+    kept = (f"bag {sink.path} finalized with what reached the disk" if writer.finalized
+            else str(exc))
+    print(f"flexjoint {command}: recording failed: {writer.failure or exc}", file=sys.stderr)
+    n = sum(writer.on_disk.values())
+    print(f"flexjoint {command}: the run is stopped; {kept}: {n} messages, up to t = "
+          f"{writer.end_time_ns / 1e9:.3f} s", file=sys.stderr)
+    return 1
 
 
 def _print_summary(res, sink) -> None:
@@ -154,6 +182,10 @@ def _repair(args: argparse.Namespace) -> int:
     except BagError as exc:
         print(f"flexjoint bag-repair: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # e.g. no space for the repaired copy: the original is untouched
+        print(f"flexjoint bag-repair: {args.bag}: {exc.strerror or exc}"
+              + (f" ({exc.filename})" if exc.filename else ""), file=sys.stderr)
+        return 1
     print(rep)
     return 0
 
@@ -187,8 +219,14 @@ def _demo(args: argparse.Namespace) -> int:
             raise ConfigError("--bag", str(exc)) from None
         try:
             res = simulate(cfg, args.duration, progress=True, sink=sink)
-        finally:
             sink.close()
+        except BagError as exc:  # the bag could not be written (disk full): as `run`
+            return _recording_failed(sink, exc, "demo")
+        finally:
+            try:
+                sink.close()  # done already, unless the run raised (e.g. Ctrl-C)
+            except BagError as exc:
+                print(f"flexjoint demo: {exc}", file=sys.stderr)
         _print_summary(res, sink)
         status = 0 if res.status == "ok" else 1
     else:

@@ -169,10 +169,13 @@ class BagSink:
         b.k = 0
 
     def close(self) -> None:
+        """Write the buffered samples and finalize the bag; after a write failure, finalize
+        what reached the disk (BagError if even that fails: see :class:`BagWriter`)."""
         if self._closed:
             return
         self._closed = True
         try:
-            self.flush()
+            if self.writer.failure is None:
+                self.flush()
         finally:
             self.writer.close()

@@ -296,7 +296,10 @@ def node_main(
     make_node: Callable[[], Node],
     args: Sequence[str] | None = None,
 ) -> int:
-    """init, build the node (ConfigError: exit 2), ``node.run()``; clean exit on SIGINT/SIGTERM."""
+    """init, build the node (ConfigError: exit 2), ``node.run()``; clean exit on SIGINT/SIGTERM.
+
+    The exit status is what ``run()`` returns, else the node's ``exit_status`` attribute once
+    ``close()`` ran (0 if it has none)."""
     argv = list(sys.argv if args is None else args)
     parser = argparse.ArgumentParser(
         prog=prog,
@@ -331,6 +334,8 @@ def node_main(
             finally:
                 node.destroy_node()
         rclpy.try_shutdown()
+    if node is not None:  # e.g. the supervisor's bag could not be written: 1, after close()
+        status = status or int(getattr(node, "exit_status", 0) or 0)
     return status
 
 

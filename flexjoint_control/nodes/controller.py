@@ -22,7 +22,9 @@ Configuration
     waits this long, and until its ``motor_command`` is matched by the arm, before it reports
     itself ready in its diagnostics (state ``starting`` -> ``waiting_for_origin``); the
     supervisor chooses the origin only then, so that the first commands are not delayed by
-    discovery traffic or first-call costs, which would miss deadlines of a running arm).
+    discovery traffic or first-call costs, which would miss deadlines of a running arm),
+    ``restart_gap`` (s, default 0.5: a sample of a braked arm stamped more than this after the
+    previous one ends the task, as stamps going backwards do; see below).
 
 Topics (QoS of CONTRACT.md)
     Subscribes ``joint_states``, ``motor_states``, ``constraint_states`` (raw: parsed from
@@ -45,10 +47,18 @@ Per sample
 Bad input never stops the node: undecodable messages, samples whose names do not match the
 configuration, core errors and non-finite commands publish nothing (logged, counted). A sample
 re-published with the stamp already answered (lockstep, the arm waiting) gets the same command
-again. No sample for ``stale_timeout`` while commanding is reported, and commanding resumes with
-the states. Stamps going backwards (the arm restarted) reset the replica; the controller then
-waits for the supervisor's next task (a new ``task`` id). The node imports nothing from
-flexjoint_sim: it runs unchanged against a hardware driver.
+again. No sample for ``stale_timeout`` while commanding is reported (state ``stale`` in its
+diagnostics, counter ``stale_events``, a warning); nothing is published meanwhile (a command
+answers a sample), and commanding resumes with the states. Stamps going backwards (the arm
+restarted: lockstep) or jumping forward by more than ``restart_gap`` onto a braked arm
+(``motor_states.effort`` all 0: the arm restarted in realtime, whose stamps are the system
+clock, and waits) reset the replica: that sample and later ones are not answered with the old
+task's reference; the controller waits for the supervisor's next task (a new ``task`` id), which
+the supervisor starts on the same samples. A jump onto an arm still running (a stall of the arm
+or of this node) is only reported. (If this node stalls so long that the arm faults, it resets
+too and waits for a new task, which the supervisor does not start: nothing is commanded
+until the nodes are restarted.) The node imports nothing from flexjoint_sim: it
+runs unchanged against a hardware driver.
 """
 
 from __future__ import annotations
@@ -133,6 +143,10 @@ def _params() -> list[NodeParam]:
             "start_delay", 0.3, "settling time after start-up before the controller is ready [s]",
             number("start_delay", ge=0.0),
         ),
+        NodeParam(
+            "restart_gap", 0.5, "samples stamped further apart end the task (arm restarted) [s]",
+            number("restart_gap", gt=0.0),
+        ),
     ]  # fmt: skip
 
 
@@ -180,6 +194,7 @@ class ControllerNode(Node):
         )  # fmt: skip
         self.last_command_stamp_ns = -1
         self._times = np.zeros(1 << 14, dtype=np.int64)  # per-sample processing [ns], window
+        np.percentile(self._times[:2], (50, 99))  # its first call takes ~8 ms: not at 1 kHz
         self._n_times = 0
         self._timing: dict[str, float] = {}
 
@@ -201,6 +216,7 @@ class ControllerNode(Node):
                                  task_phase_qos())  # fmt: skip
         self._diag_period_ns = round(self.settings["diagnostics_period"] * NS)
         self._stale_ns = round(self.settings["stale_timeout"] * NS)
+        self._restart_gap_ns = round(self.settings["restart_gap"] * NS)
         self._next_diag = 0
         self._warm_up()
         gc.collect()
@@ -260,6 +276,19 @@ class ControllerNode(Node):
             self._reset(f"sample stamps went backwards ({stamp} ns after {self._last_stamp} ns)")
             self._held = fields
             return
+        if self._last_stamp >= 0 and stamp - self._last_stamp > self._restart_gap_ns:
+            jump = f"sample stamps jumped {(stamp - self._last_stamp) / 1e6:.0f} ms forward"
+            if not ms.effort.any():
+                # braked (motor_states.effort = 0): a restarted arm, waiting; commanding it
+                # with the old task's reference at the new time would be unsafe
+                self._reset(f"{jump} (> restart_gap) and the arm is braked: it restarted")
+                self._held = fields
+                return
+            # still commanded: the arm or this node stalled, samples are missing; go on
+            self.get_logger().warn(
+                f"{jump}, the arm still running: the arm or this node stalled; the task goes on",
+                throttle_duration_sec=1.0,
+            )
         if stamp < self._origin_ns:
             self.counters["samples_before_origin"] += 1
             return

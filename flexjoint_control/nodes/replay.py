@@ -493,8 +493,8 @@ def run(args: argparse.Namespace, ros_args: Sequence[str] | None = None) -> int:
     from rclpy.exceptions import NameValidationException, ParameterException
     from rclpy.executors import ExternalShutdownException
 
-    # this machine only unless the environment says otherwise (README, "Swapping in a real
-    # driver": ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET or ROS_STATIC_PEERS open it)
+    # this machine only unless the environment says otherwise (README, "Running across
+    # machines": ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET or ROS_STATIC_PEERS open it)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     try:  # the default context: rclpy's SIGINT / SIGTERM handlers shut it down
         rclpy.init(args=list(ros_args) if ros_args is not None else [NODE_NAME])

@@ -30,7 +30,11 @@ Configuration
         it before starting the arm.
     ``qos_reliability``, ``config_file``, ``executor``, ``diagnostics_period`` (s, 1),
     ``recorder_depth`` (keep-last depth of the recorder's subscriptions, 1000),
-    ``drain_timeout`` (s, 0.5: how long the end of the run waits for its last messages).
+    ``drain_timeout`` (s, 0.5: how long the end of the run waits for its last messages),
+    ``stale_timeout`` (s, 0.1: no complete arm sample for this long while recording is
+    reported: a warning, state ``arm_stale`` in its diagnostics, counter ``stale_events``;
+    recording goes on; the controller, which must stop commanding, uses 10 ms),
+    ``restart_gap`` (s, 0.5: see Task).
     Messages the middleware reports lost (its message-lost event) are counted per topic
     (``lost``, and ``lost_before_origin`` for those before the task started, e.g. while a
     writer and the recorder were matching) and logged as errors.
@@ -46,6 +50,12 @@ Recording
     node waits (``drain_timeout`` at most) for the command of that sample, its ``lyapunov``
     and its own last messages. ``supervisor.json`` in the bag directory summarises the run
     (messages per topic, origin, phases, the last diagnostics of the arm and the controller).
+    A write that fails (disk full, file size limit, I/O error) stops the recording: an error
+    names the cause, the bag is finalized with everything already on disk (only the chunk
+    being written is lost) or, if not even its summary fits, left readable up to its last
+    complete chunk for ``flexjoint bag-repair``; ``supervisor.json`` (keys ``recording_error``,
+    ``on_disk``) is written if there is room, and the node exits with status 1. The arm and
+    the controller do not depend on it and go on.
 
 Task
     The origin t₀ is the stamp of the first ``joint_states`` sample seen once recording and, by
@@ -57,12 +67,19 @@ Task
     V(τ₀) from the configured law), in task time t − t₀; ``task_phase`` is published at each
     change, ``ee_reference`` and ``ee_nominal`` once per sample with its stamp. The controller
     runs a replica of the same machine on the same samples. Stamps going backwards (the arm
-    restarted) start a new task (new origin, ``task`` + 1); a sample re-published with the
-    same stamp is recorded but not processed again. The node imports nothing from flexjoint_sim.
+    restarted: lockstep) or jumping forward by more than ``restart_gap`` onto a braked arm
+    (``motor_states.effort`` all 0: a restarted arm in realtime, whose stamps are the system
+    clock, waiting for its first command) end the task (counter ``arm_restarts``): a new one
+    starts with that sample (new origin, ``task`` + 1), as soon as a controller is ready; the
+    controller, which sees the same samples, waits for it. A jump onto an arm still running (a
+    stall of the arm or of this node) is only reported. A sample re-published with the same
+    stamp is recorded but not processed again. The bag holds every task. The node imports
+    nothing from flexjoint_sim.
 """
 
 from __future__ import annotations
 
+import gc
 import json
 import math
 import os
@@ -165,6 +182,10 @@ def _params() -> list[NodeParam]:
                   integer("recorder_depth", ge=1)),
         NodeParam("drain_timeout", 0.5, "wait for the run's last messages at most [s]",
                   number("drain_timeout", ge=0.0)),
+        NodeParam("stale_timeout", 0.1, "no arm sample for this long while recording: stale [s]",
+                  number("stale_timeout", gt=0.0)),
+        NodeParam("restart_gap", 0.5, "samples stamped further apart start a new task [s]",
+                  number("restart_gap", gt=0.0)),
     ]  # fmt: skip
 
 
@@ -233,10 +254,15 @@ class SupervisorNode(Node):
         self.published = dict.fromkeys(_OWN, 0)
         self.counters = dict.fromkeys(
             ("samples", "samples_processed", "malformed", "bad_samples", "core_errors",
-             "tasks", "write_errors"), 0,
+             "tasks", "write_errors", "stale_events", "arm_restarts"), 0,
         )  # fmt: skip
+        self._stale_ns = round(s["stale_timeout"] * NS)
+        self._restart_gap_ns = round(s["restart_gap"] * NS)
+        self._last_sample_wall = 0  # perf_counter_ns of the latest complete sample
+        self._stale = False
         self.transitions: list[dict[str, Any]] = []
         self.last_status: dict[str, dict[str, str]] = {}
+        self.exit_status = 0  # 1 once the bag could not be written (node_main returns it)
         self._last_cmd_stamp = -1
 
         qos = contract_qos(reliability)
@@ -303,7 +329,10 @@ class SupervisorNode(Node):
                 write(topic, data, log, pub)
             except bagmod.BagError as exc:
                 self.counters["write_errors"] += 1
-                self.get_logger().error(f"bag write failed: {exc}", throttle_duration_sec=1.0)
+                if self.writer.failure is not None:  # disk full, I/O error: recording stopped
+                    self._recording_failed()
+                else:
+                    self.get_logger().error(f"bag write failed: {exc}", throttle_duration_sec=1.0)
                 return
             recorded[topic] += 1
             if slot is not None:
@@ -314,6 +343,18 @@ class SupervisorNode(Node):
                 self._on_diagnostics(data)
 
         return callback
+
+    def _recording_failed(self) -> None:
+        """The bag cannot be written any more: say so once; the node stops (exit status 1) and
+        :meth:`close` finalizes the bag with what is on disk."""
+        if self.exit_status:
+            return
+        self.exit_status = 1
+        self.get_logger().error(
+            f"{self.writer.failure}. The supervisor finalizes the bag with "
+            "what is on disk and exits with status 1 (the arm and the controller are not "
+            "stopped by it)"
+        )
 
     def _lost_cb(self, topic: str) -> Callable[[Any], None]:
         def callback(status: Any) -> None:
@@ -365,17 +406,33 @@ class SupervisorNode(Node):
         if fields is None:
             return
         self.counters["samples"] += 1
+        now = time.perf_counter_ns()
+        if self._stale:
+            self._stale = False
+            self._next_diag = 0  # the change is reported at once
+            self.get_logger().info(
+                f"arm states resumed after {(now - self._last_sample_wall) / 1e6:.1f} ms",
+                throttle_duration_sec=1.0,
+            )
+        self._last_sample_wall = now
         stamp = fields[0].stamp_ns
         if stamp <= self._last_stamp:
             if stamp == self._last_stamp:
                 return  # re-published (lockstep, the arm waiting): recorded, not processed
-            self.get_logger().warn(
-                f"sample stamps went backwards ({stamp} ns after {self._last_stamp} ns): the "
-                "arm restarted; a new task starts"
-            )
-            self._machine = None
-            self._origin_ns = None
-            self._assembler.clear()  # incomplete samples of the old run
+            self._restarted(f"sample stamps went backwards ({stamp} ns after "
+                            f"{self._last_stamp} ns)")  # fmt: skip
+        elif (
+            self._origin_ns is not None
+            and self._end_stamp is None
+            and stamp - self._last_stamp > self._restart_gap_ns
+        ):  # realtime stamps are the system clock: a restarted arm's jump forward ...
+            jump = f"sample stamps jumped {(stamp - self._last_stamp) / 1e6:.0f} ms forward"
+            if not fields[1].effort.any():  # ... onto a braked arm (motor effort 0): waiting
+                self._restarted(f"{jump} (> restart_gap) and the arm is braked")
+            else:  # still commanded: the arm or this node stalled, samples are missing
+                self.get_logger().warn(f"{jump}, the arm still running: the arm or this node "
+                                       "stalled; the task goes on",
+                                       throttle_duration_sec=1.0)  # fmt: skip
         self._last_stamp = stamp
         if self._origin_ns is None:
             if self._latest is None:
@@ -389,6 +446,16 @@ class SupervisorNode(Node):
             return
         if self._end_stamp is None:
             self._process(fields)
+
+    def _restarted(self, why: str) -> None:
+        """The arm restarted (or its states stopped that long): the task ends, a new one starts
+        (with a new origin) as soon as a controller is ready, at once if it is."""
+        self.counters["arm_restarts"] += 1
+        self.get_logger().warn(f"{why}: the arm restarted; task {self._task} ends, a new task "
+                               "starts")  # fmt: skip
+        self._machine = None
+        self._origin_ns = None
+        self._assembler.clear()  # incomplete samples of the old run
 
     def _can_start(self) -> bool:
         """A controller is ready: it said so in its diagnostics (``controller`` status no longer
@@ -477,7 +544,7 @@ class SupervisorNode(Node):
         if self._end_stamp is not None:
             return "draining"
         if self._origin_ns is not None:
-            return "recording"
+            return "arm_stale" if self._stale else "recording"
         return "waiting_for_controller" if self._latest is not None else "waiting_for_arm"
 
     def status(self) -> dict[str, Any]:
@@ -498,23 +565,41 @@ class SupervisorNode(Node):
         return out
 
     def _tick(self, now: int) -> bool:
+        if self.exit_status:
+            return False  # recording failed: stop, close() finalizes the bag
         if self._origin_ns is None and self._latest is not None and self._can_start():
             self._start(self._latest)
         if self._end_stamp is not None and (self._drained() or now >= self._drain_deadline):
             self._finished = True
             return False
+        if (
+            not self._stale
+            and self._origin_ns is not None
+            and self._end_stamp is None
+            and now - self._last_sample_wall > self._stale_ns
+        ):
+            self._stale = True
+            self.counters["stale_events"] += 1
+            self._next_diag = 0
+            self.get_logger().warn(
+                f"no arm sample for {(now - self._last_sample_wall) / 1e6:.1f} ms: the arm's "
+                "states are stale (simulator or driver stopped?); recording goes on",
+                throttle_duration_sec=1.0,
+            )
         if now >= self._next_diag:
             self._next_diag = now + self._diag_period_ns
             self._pub_diag.publish(self._diag_msg.fill(self.status(), max(self._last_stamp, 0)))
         return True
 
     def run(self) -> int:
+        gc.collect()
+        gc.freeze()  # start-up objects out of the collector's way (as the other nodes)
         return run_node(self, self.settings["executor"], self._tick, period=0.01)
 
     def summary(self) -> dict[str, Any]:
         return {
             "bag": str(self.bag_path),
-            "complete": self._finished,
+            "complete": self._finished and self.writer.finalized and self.writer.failure is None,
             "end_stamp_ns": self._end_stamp,
             "origin_ns": self._origin_ns,
             "task": self._task,
@@ -534,13 +619,18 @@ class SupervisorNode(Node):
                 for c in (self._machine.cycles if self._machine is not None else [])
             ],
             "last_diagnostics": self.last_status,
+            "recording_error": "" if self.writer.failure is None else str(self.writer.failure),
+            "on_disk": {t.lstrip("/"): n for t, n in self.writer.on_disk.items()},
         }
 
     def close(self) -> None:
         """Finalize the bag (idempotent) and write ``supervisor.json`` next to its files."""
         self._finished = True
+        close_error = ""
         try:
             self.writer.close()
+        except bagmod.BagError as exc:  # the last chunk, or even the summary, did not fit
+            close_error = str(exc)
         finally:
             summary = self.summary()
             text = json.dumps(summary, indent=1, default=_json_default)
@@ -548,9 +638,17 @@ class SupervisorNode(Node):
                 (self.bag_path / SUMMARY_FILE).write_text(text)
             except OSError as exc:
                 print(f"{NODE_NAME}: cannot write {SUMMARY_FILE}: {exc}", file=sys.stderr)
-            counts = ", ".join(f"{t.lstrip('/')} {n}" for t, n in self.recorded.items())
-            print(f"{NODE_NAME}: bag {self.bag_path} finalized: {counts}", file=sys.stderr,
-                  flush=True)  # fmt: skip
+            if self.writer.failure is None and not close_error:
+                counts = ", ".join(f"{t.lstrip('/')} {n}" for t, n in self.recorded.items())
+                print(f"{NODE_NAME}: bag {self.bag_path} finalized: {counts}", file=sys.stderr,
+                      flush=True)  # fmt: skip
+            else:
+                self.exit_status = 1
+                kept = ", ".join(f"{t.lstrip('/')} {n}" for t, n in self.writer.on_disk.items())
+                state = (f"bag {self.bag_path} finalized with what reached the disk"
+                         if self.writer.finalized else close_error)  # fmt: skip
+                print(f"{NODE_NAME}: recording failed: {self.writer.failure or close_error}\n"
+                      f"{NODE_NAME}: {state}: {kept}", file=sys.stderr, flush=True)  # fmt: skip
 
 
 def _json_default(value: Any) -> Any:

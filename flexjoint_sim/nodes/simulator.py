@@ -87,6 +87,7 @@ from __future__ import annotations
 import argparse
 import ctypes
 import dataclasses
+import gc
 import math
 import os
 import sys
@@ -116,8 +117,8 @@ from flexjoint_common.config import (
 )
 from flexjoint_common.ros_io import (
     DiagnosticsMessage,
+    JointStateDecoder,
     SampleSerializer,
-    command_from_cdr,
     contract_qos,
 )
 from flexjoint_common.ros_params import (
@@ -249,7 +250,9 @@ class SimulatorNode(Node):
             if self.mode == "lockstep"
             else None
         )
-        # raw: the command is parsed from its CDR bytes (ros_io.command_from_cdr), 4x cheaper
+        # raw: the command is parsed from its CDR bytes (ros_io.JointStateDecoder: the layout of
+        # the last one is cached), 8x cheaper than rclpy's deserialisation
+        self._cmd_decoder = JointStateDecoder()
         self.create_subscription(
             JointState, contract.MOTOR_COMMAND, self._on_command, qos, raw=True
         )
@@ -270,6 +273,7 @@ class SimulatorNode(Node):
         self._rate_hz = math.nan
         # realtime tick statistics over the diagnostics window [ns]
         self._periods = np.zeros(1 << 14, dtype=np.int64)
+        np.percentile(self._periods[:2], (50, 99))  # its first call takes ~8 ms: not at 1 kHz
         self._n_periods = 0
         self._late_max = 0
         self._prev_start = 0
@@ -279,6 +283,10 @@ class SimulatorNode(Node):
         # state -> command latency (realtime): histogram of 10 µs bins, the last one open
         self._latency_hist = [0] * (_LATENCY_BINS + 1)
         self._latency_max = 0
+        # refused commands: next log time [monotonic ns] and refusals not logged since, by
+        # [rejected, ignored in fault]
+        self._refusal_log_due = {False: 0, True: 0}
+        self._refusals_unlogged = {False: 0, True: 0}
         self.get_logger().info(
             f"{self.mode} arm {list(cfg.arm.joints)}, constraints {list(cfg.constraints.names)}, "
             f"h = {cfg.integrator.h:g} s, qos {self.settings.qos_reliability}; waiting for "
@@ -357,7 +365,9 @@ class SimulatorNode(Node):
     # -- callbacks (executor thread): convert, one core call, log ----------------------------------
     def _on_command(self, data: bytes) -> None:
         try:
-            names, effort, npos, nvel, stamp_ns = command_from_cdr(data)
+            cmd = self._cmd_decoder(data)
+            names, effort, stamp_ns = cmd.name, cmd.effort, cmd.stamp_ns
+            npos, nvel = len(cmd.position), len(cmd.velocity)
         except ValueError as exc:
             with self._lock:
                 verdict = self.gate.offer_malformed(str(exc))
@@ -380,16 +390,25 @@ class SimulatorNode(Node):
             self._log_refusal(contract.EFFORT_COMMANDS, verdict)
 
     def _log_refusal(self, topic: str, verdict: Verdict) -> None:
-        if verdict.reason == "ignored_in_fault":
+        # throttled here, not by rclpy: its throttle_duration_sec costs ~0.25 ms per call even
+        # when it prints nothing, a quarter of the executor's period at 1 kHz of bad commands
+        ignored = verdict.reason == "ignored_in_fault"
+        now = time.monotonic_ns()
+        due = self._refusal_log_due
+        if now < due[ignored]:
+            self._refusals_unlogged[ignored] += 1
+            return
+        more = self._refusals_unlogged[ignored]
+        self._refusals_unlogged[ignored] = 0
+        extra = f" (and {more} more since the last report)" if more else ""
+        if ignored:
+            due[True] = now + 5 * _NS
             self.get_logger().info(
-                f"{topic}: ignored, fault latched (call {contract.RESET_FAULT})",
-                throttle_duration_sec=5.0,
+                f"{topic}: ignored, fault latched (call {contract.RESET_FAULT}){extra}"
             )
         else:
-            self.get_logger().warn(
-                f"{topic} rejected ({verdict.reason}): {verdict.detail}",
-                throttle_duration_sec=1.0,
-            )
+            due[False] = now + _NS
+            self.get_logger().warn(f"{topic} rejected ({verdict.reason}): {verdict.detail}{extra}")
 
     def _on_reset_fault(
         self, request: Trigger.Request, response: Trigger.Response
@@ -528,6 +547,10 @@ class SimulatorNode(Node):
     def run(self, executor: Any) -> None:
         """Step the arm until the context shuts down; ``executor`` must hold this node."""
         self.publish_initial()
+        # start-up objects out of the collector's way: a full collection of them took ~15 ms
+        # (15 ticks at 1 kHz) and a young one ~1 ms, the overruns of bench/realtime_loop.py
+        gc.collect()
+        gc.freeze()
         if self.mode == "lockstep":
             self._run_lockstep(executor)
         elif self.settings.realtime_loop == "spin":
