@@ -108,7 +108,16 @@ class Proc:
         self._log.close()
 
 
-def _wait_for(pred: Callable[[], Any], what: str, procs: list[Proc], timeout: float = LIVENESS):
+def _wait_for(
+    pred: Callable[[], Any],
+    what: str,
+    procs: list[Proc],
+    timeout: float = LIVENESS,
+    idle: Callable[[], Any] = lambda: time.sleep(0.05),
+    detail: Callable[[], str | None] = lambda: None,
+):
+    """pred()'s first truthy value; fails on a dead process or after ``timeout`` seconds,
+    calling ``idle()`` between tries (e.g. spinning an executor)."""
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         value = pred()
@@ -118,9 +127,11 @@ def _wait_for(pred: Callable[[], Any], what: str, procs: list[Proc], timeout: fl
             if not p.alive():
                 pytest.fail(f"{p.name} exited ({p.proc.returncode}) waiting for {what}:\n"
                             f"{p.text()[-3000:]}")  # fmt: skip
-        time.sleep(0.05)
-    logs = "\n".join(f"--- {p.name}\n{p.text()[-2000:]}" for p in procs)
-    pytest.fail(f"timed out waiting for {what}\n{logs}")
+        idle()
+    text = detail()
+    if text is None:
+        text = "\n".join(f"--- {p.name}\n{p.text()[-2000:]}" for p in procs)
+    pytest.fail(f"timed out waiting for {what}\n{text}")
 
 
 def _start_supervisor(
@@ -260,24 +271,52 @@ def test_supervisor_signal_finalizes_the_bag(tmp_path, ros_domain_id, sig):
     assert {"/" + t: n for t, n in summary["recorded"].items()} == full
 
 
-# -- 2. the controller killed ----------------------------------------------------------------------
-class ArmWatch:
-    """The arm's diagnostics and its reset_fault service, seen from this process."""
+# -- a node of this process watching the graph -----------------------------------------------------
+class _Watch:
+    """Its own rclpy context, node and executor; ``spin_until`` fails the test on a dead
+    process or after LIVENESS seconds."""
 
-    def __init__(self) -> None:
+    spin_period = 0.02
+
+    def __init__(self, name: str, events: bool) -> None:
         import rclpy
-        from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.executors import SingleThreadedExecutor
-        from std_srvs.srv import Trigger
-
-        from flexjoint_common.ros_io import status_from_diagnostics
+        from rclpy.experimental import EventsExecutor
 
         self._rclpy = rclpy
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
-        self.node = rclpy.create_node("reliability_watch", context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
+        self.node = rclpy.create_node(name, context=self.context)
+        executor = EventsExecutor if events else SingleThreadedExecutor
+        self.executor = executor(context=self.context)
         self.executor.add_node(self.node)
+
+    def spin_until(self, pred: Callable[[], Any], what: str, procs: list[Proc]) -> Any:
+        return _wait_for(
+            pred, what, procs, idle=lambda: self.executor.spin_once(timeout_sec=self.spin_period),
+            detail=self.detail,
+        )
+
+    def detail(self) -> str | None:
+        return None  # the processes' logs
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self._rclpy.shutdown(context=self.context)
+
+
+# -- 2. the controller killed ----------------------------------------------------------------------
+class ArmWatch(_Watch):
+    """The arm's diagnostics and its reset_fault service, seen from this process."""
+
+    def __init__(self) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from std_srvs.srv import Trigger
+
+        from flexjoint_common.ros_io import status_from_diagnostics
+
+        super().__init__("reliability_watch", events=False)
         self.arm: list[dict[str, str]] = []
 
         def on_diag(msg: Any) -> None:
@@ -289,18 +328,8 @@ class ArmWatch:
         self.reset = self.node.create_client(Trigger, "reset_fault")
         self._trigger = Trigger
 
-    def spin_until(self, pred: Callable[[], Any], what: str, procs: list[Proc]) -> Any:
-        end = time.monotonic() + LIVENESS
-        while time.monotonic() < end:
-            value = pred()
-            if value:
-                return value
-            for p in procs:
-                if not p.alive():
-                    pytest.fail(f"{p.name} exited ({p.proc.returncode}) waiting for {what}:\n"
-                                f"{p.text()[-3000:]}")  # fmt: skip
-            self.executor.spin_once(timeout_sec=0.02)
-        pytest.fail(f"timed out waiting for {what}; last arm status: {self.arm[-1:]}")
+    def detail(self) -> str | None:
+        return f"last arm status: {self.arm[-1:]}"
 
     def state(self, pred: Callable[[dict[str, str]], bool], what: str, procs: list[Proc]):
         start = len(self.arm)
@@ -313,11 +342,6 @@ class ArmWatch:
         future = self.reset.call_async(self._trigger.Request())
         self.spin_until(future.done, "reset_fault response", procs)
         return future.result()
-
-    def close(self) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self._rclpy.shutdown(context=self.context)
 
 
 def test_controller_sigkill_faults_the_arm_recorder_goes_on_reset_recovers(tmp_path, ros_domain_id):
@@ -743,24 +767,19 @@ def test_malformed_commands_at_full_rate_rejected_counted_rate_kept(tmp_path, ro
 
 
 # -- 6. the simulator killed and restarted ---------------------------------------------------------
-class GraphWatch:
+class GraphWatch(_Watch):
     """Every node's diagnostics, the commands (stamp, receive time) and the task origins."""
 
+    spin_period = 0.01
+
     def __init__(self) -> None:
-        import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.experimental import EventsExecutor
         from sensor_msgs.msg import JointState
         from std_msgs.msg import String
 
         from flexjoint_common.ros_io import contract_qos, stamp_ns_from_cdr, task_phase_qos
 
-        self._rclpy = rclpy
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node("reliability_graph", context=self.context)
-        self.executor = EventsExecutor(context=self.context)
-        self.executor.add_node(self.node)
+        super().__init__("reliability_graph", events=True)
         self.status: list[tuple[int, str, dict[str, str]]] = []  # (receive time, name, values)
         self.commands: list[tuple[int, int]] = []  # (stamp, receive time)
         self.origins: dict[int, int] = {}  # task -> origin [ns]
@@ -795,28 +814,9 @@ class GraphWatch:
     def seen(self, name: str, pred: Callable[[dict[str, str]], bool], since: int) -> Any:
         return next((v for t, n, v in self.status if t >= since and n == name and pred(v)), None)
 
-    def spin_until(self, pred: Callable[[], Any], what: str, procs: list[Proc]) -> Any:
-        end = time.monotonic() + LIVENESS
-        while time.monotonic() < end:
-            value = pred()
-            if value:
-                return value
-            for p in procs:
-                if not p.alive():
-                    pytest.fail(f"{p.name} exited ({p.proc.returncode}) waiting for {what}:\n"
-                                f"{p.text()[-3000:]}")  # fmt: skip
-            self.executor.spin_once(timeout_sec=0.01)
-        logs = "\n".join(f"--- {p.name}\n{p.text()[-2000:]}" for p in procs)
-        pytest.fail(f"timed out waiting for {what}\n{logs}")
-
     def spin_for(self, seconds: float, procs: list[Proc]) -> None:
         end = time.monotonic() + seconds
         self.spin_until(lambda: time.monotonic() >= end, f"{seconds} s", procs)
-
-    def close(self) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self._rclpy.shutdown(context=self.context)
 
 
 def test_simulator_sigkill_and_restart_detected_nothing_unsafe_new_task(tmp_path, ros_domain_id):

@@ -43,6 +43,7 @@ from flexjoint_common.ros_params import (
     non_ros_args,
     params_files,
 )
+from flexjoint_common.ros_signals import STOP, init_ros
 from flexjoint_common.schema import ConfigError, read_param_file, section_to_dict
 
 from ..config import CONTROL_SECTIONS, ControlConfig
@@ -264,7 +265,7 @@ def spin_until_shutdown(
     perf = time.perf_counter_ns
     next_tick = 0
     period_ns = int(period * NS)
-    while ok():
+    while ok() and not STOP:  # SIGINT/SIGTERM: end between callbacks (ros_signals)
         executor.spin_once(timeout_sec=period)
         if tick is not None:
             now = perf()
@@ -314,7 +315,7 @@ def node_main(
         except ConfigError as exc:
             return _fail(prog, f"invalid configuration: {path}: {exc}")
     try:
-        rclpy.init(args=argv)
+        init_ros(argv)
     except Exception as exc:  # rcl rejects the arguments or a parameter file
         return _fail(prog, f"invalid ROS arguments: {exc}")
     node = None
