@@ -11,7 +11,6 @@ simulated second, so a killed run loses at most about a second.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -52,23 +51,6 @@ def diagnostic_status(values: dict[str, Any], level: int = 0, message: str = "")
     }
 
 
-@dataclass
-class _Buffer:
-    n: int
-    m: int
-
-    def __post_init__(self) -> None:
-        n, m, B = self.n, self.m, BLOCK
-        self.stamp = np.zeros(B, dtype=np.int64)
-        self.q, self.dq, self.tau = (np.zeros((B, n)) for _ in range(3))
-        self.theta, self.dtheta, self.U, self.U_cmd = (np.zeros((B, n)) for _ in range(4))
-        self.gap, self.dgap, self.lam = (np.zeros((B, m)) for _ in range(3))
-        self.wrench = np.zeros((B, 3))
-        self.V = np.zeros(B)
-        self.p_d, self.p_nc = np.zeros((B, 3)), np.zeros((B, 3))
-        self.k = 0
-
-
 class BagSink:
     """``simulate(..., sink=BagSink.open(path, cfg))``: writes the run as a rosbag2 bag."""
 
@@ -80,7 +62,9 @@ class BagSink:
         self.rate_hz = rate_hz
         for topic, type_name in TOPIC_TYPES.items():
             writer.create_topic(topic, type_name)
-        self.buf = _Buffer(len(joints), len(constraints))
+        self._rows: dict[str, Any] = {}
+        self._k0 = 0  # first row not written yet
+        self._k = 0  # rows recorded so far
         self.samples = 0
         self.saturated = 0
         self._next_diag_ns = 0
@@ -97,20 +81,15 @@ class BagSink:
         return cls(writer, arm.joints, cfg.sim.constraints.names, 1.0 / cfg.sim.integrator.h)
 
     # -- per sample ----------------------------------------------------------------------------
-    def write_step(self, s: Any, ref: Any, cmd: Any, phase_state: Any, changed: bool) -> None:
-        b = self.buf
-        k = b.k
-        stamp = s.stamp_ns
-        b.stamp[k] = stamp
-        b.q[k], b.dq[k], b.tau[k] = s.q, s.dq, s.tau_spring
-        b.theta[k], b.dtheta[k], b.U[k] = s.theta, s.dtheta, s.U
-        b.gap[k], b.dgap[k], b.lam[k] = s.gap, s.dgap, s.lambda_
-        b.wrench[k, :2] = s.wrench
-        b.U_cmd[k] = cmd.U
-        b.V[k] = cmd.V
-        b.p_d[k, :2] = ref.p_d
-        b.p_nc[k, :2] = ref.p_nc
-        b.k = k + 1
+    def bind(self, rows: dict[str, Any]) -> None:
+        """The run's per-sample arrays (index k = sample k), which the loop fills and the bag
+        encodes by blocks: ``stamp`` [ns], ``q``, ``dq``, ``tau``, ``theta``, ``dtheta``, ``U``,
+        ``gap``, ``dgap``, ``lambda_``, ``wrench`` (n, 2), ``U_cmd``, ``V``, ``p_d``, ``p_nc``."""
+        self._rows = rows
+
+    def write_step(self, k: int, stamp: int, phase_state: Any, changed: bool) -> None:
+        """Row k of the bound arrays is complete; ``phase_state`` when the phase changed."""
+        self._k = k + 1
         self.samples += 1
         if changed or self.samples == 1:
             self.flush()
@@ -120,7 +99,7 @@ class BagSink:
             self.flush()
             self._write_diagnostics(stamp)
             self._next_diag_ns = stamp + 1_000_000_000
-        if b.k == BLOCK:
+        if self._k - self._k0 >= BLOCK:
             self.flush()
 
     def _write_diagnostics(self, stamp: int) -> None:
@@ -139,34 +118,41 @@ class BagSink:
         self.writer.write(contract.DIAGNOSTICS, payload, stamp, stamp)
 
     def flush(self) -> None:
-        b = self.buf
-        n = b.k
-        if n == 0:
+        a, b = self._k0, self._k
+        if b == a:
             return
-        st = b.stamp[:n]
+        r = self._rows
+        n = b - a
+        st = r["stamp"][a:b]
         J, C, W = self.joints, self.constraints, contract.WORLD_FRAME
+
+        def xyz(xy: Any) -> Any:  # planar (n, 2) -> (n, 3), z = 0
+            out = np.zeros((n, 3))
+            out[:, :2] = xy[a:b]
+            return out
+
         blocks = {
-            contract.JOINT_STATES: cdr.encode_joint_state_block(st, "", J, b.q[:n], b.dq[:n],
-                                                                b.tau[:n]),
-            contract.MOTOR_STATES: cdr.encode_joint_state_block(st, "", J, b.theta[:n],
-                                                                b.dtheta[:n], b.U[:n]),
-            contract.CONSTRAINT_STATES: cdr.encode_joint_state_block(st, "", C, b.gap[:n],
-                                                                     b.dgap[:n], b.lam[:n]),
+            contract.JOINT_STATES: cdr.encode_joint_state_block(st, "", J, r["q"][a:b],
+                                                                r["dq"][a:b], r["tau"][a:b]),
+            contract.MOTOR_STATES: cdr.encode_joint_state_block(st, "", J, r["theta"][a:b],
+                                                                r["dtheta"][a:b], r["U"][a:b]),
+            contract.CONSTRAINT_STATES: cdr.encode_joint_state_block(
+                st, "", C, r["gap"][a:b], r["dgap"][a:b], r["lambda_"][a:b]),
             contract.CONTACT_WRENCH: cdr.encode_wrench_stamped_block(
-                st, W, b.wrench[:n], np.zeros((n, 3))),
+                st, W, xyz(r["wrench"]), np.zeros((n, 3))),
             contract.CLOCK: cdr.encode_clock_block(st),
             contract.MOTOR_COMMAND: cdr.encode_joint_state_block(st, "", J, None, None,
-                                                                 b.U_cmd[:n]),
-            contract.LYAPUNOV: cdr.encode_float64_block(b.V[:n]),
-            contract.EE_REFERENCE: cdr.encode_point_stamped_block(st, W, b.p_d[:n]),
-            contract.EE_NOMINAL: cdr.encode_point_stamped_block(st, W, b.p_nc[:n]),
+                                                                 r["U_cmd"][a:b]),
+            contract.LYAPUNOV: cdr.encode_float64_block(r["V"][a:b]),
+            contract.EE_REFERENCE: cdr.encode_point_stamped_block(st, W, xyz(r["p_d"])),
+            contract.EE_NOMINAL: cdr.encode_point_stamped_block(st, W, xyz(r["p_nc"])),
         }
         stamped = {t: (v, st) for t, v in blocks.items() if t not in (contract.CLOCK,
                                                                       contract.LYAPUNOV)}
         stamped[contract.CLOCK] = blocks[contract.CLOCK]
         stamped[contract.LYAPUNOV] = blocks[contract.LYAPUNOV]
         self.writer.write_block(st, stamped)
-        b.k = 0
+        self._k0 = b
 
     def close(self) -> None:
         """Write the buffered samples and finalize the bag; after a write failure, finalize

@@ -127,8 +127,9 @@ def simulate(
 ) -> RunResult:
     """Run plant + controller + phase logic for ``duration`` seconds (lockstep semantics).
 
-    ``sink`` (optional) gets ``sink.write_step(sample, ref, cmd, phase_state, changed)`` per
-    sample, e.g. a bag recorder.
+    ``sink`` (optional), e.g. a bag recorder, is bound to the per-sample arrays
+    (``sink.bind(rows)``) and told ``sink.write_step(k, stamp_ns, phase_state, changed)`` once
+    row k is complete.
     """
     loop = Loop(cfg, law)
     h = cfg.sim.integrator.h
@@ -139,6 +140,10 @@ def simulate(
     rec.update({k: np.zeros((n + 1, 2)) for k in ("tip", "p_d", "p_nc")})
     t_arr = np.zeros(n + 1)
     V = np.zeros(n + 1)
+    stamp_a = np.zeros(n + 1, dtype=np.int64)
+    tau_a, wrench_a = np.zeros((n + 1, nj)), np.zeros((n + 1, 2))
+    if sink is not None:
+        sink.bind({**rec, "stamp": stamp_a, "tau": tau_a, "wrench": wrench_a, "V": V})
     phase = np.zeros(n + 1, dtype=np.int8)
     status, message = "ok", ""
     wall0 = time.perf_counter()
@@ -161,8 +166,9 @@ def simulate(
         phase[k] = phase_index[machine.phase.value]
         changed = len(machine.transitions) != n_trans
         if sink is not None:
+            stamp_a[k], tau_a[k], wrench_a[k] = s.stamp_ns, s.tau_spring, s.wrench
             sink.saturated = loop.saturated  # the arm's commands_saturated, for diagnostics
-            sink.write_step(s, ref, cmd, machine.state(s.t) if changed or k == 0 else None,
+            sink.write_step(k, s.stamp_ns, machine.state(s.t) if changed or k == 0 else None,
                             changed)
         n_trans = len(machine.transitions)
         if not (math.isfinite(cmd.V) and all(map(math.isfinite, cmd.U.tolist()))):
