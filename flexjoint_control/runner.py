@@ -104,10 +104,12 @@ class Loop:
 
     def advance(self, U: Array):
         """Step k → k+1 under U after the arm's saturation |U_i| ≤ torque_limit_i."""
-        U_sat = [min(max(u, -lim), lim) for u, lim in zip(U.tolist(), self.limit_f, strict=True)]
-        if U_sat != U.tolist():
+        u = U.tolist()
+        U_sat = [min(max(x, -lim), lim) for x, lim in zip(u, self.limit_f, strict=True)]
+        if U_sat != u:
             self.saturated += 1
-        result = self.plant.step(self.state, np.array(U_sat))
+            U = np.array(U_sat)
+        result = self.plant.step(self.state, U)
         self.state = result.state
         self.sample = self.plant.sample(self.state, result)
         return result
