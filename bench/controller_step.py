@@ -22,7 +22,7 @@ from flexjoint_common.model import build_model
 from flexjoint_common.sample import Sample
 from flexjoint_control.controller import FlexibleController, RigidController
 from flexjoint_control.reference import Law, Reference
-from flexjoint_control.runner import load_run_config, simulate
+from flexjoint_control.runner import load_run_config, trace
 
 clock = time.thread_time
 CASES = ("U_nc", "U_c |S|=0", "U_c |S|=1", "U_c |S|=2", "U_t")
@@ -40,11 +40,8 @@ def record(cfg, per_case: int) -> dict[str, list[tuple[Sample, Reference]]]:
     """Up to ``per_case`` (sample, reference) pairs of each case, spread over one round."""
     seen: dict[str, list[tuple[Sample, Reference]]] = {c: [] for c in CASES}
 
-    class Sink:
-        def write_step(self, sample, ref, cmd, phase_state, changed) -> None:
-            seen[case_of(ref)].append((sample, ref))
-
-    simulate(cfg, 10.5, sink=Sink())
+    for sample, ref, _, _ in trace(cfg, 10.5):
+        seen[case_of(ref)].append((sample, ref))
     out = {}
     for c, pairs in seen.items():
         stride = max(1, len(pairs) // per_case)

@@ -47,8 +47,13 @@ READY_TIMEOUT = 60.0  # s for the supervisor to be ready (Python + rclpy start-u
 STOP_TIMEOUTS = (10.0, 5.0, 5.0)  # s after SIGINT, SIGTERM, SIGKILL
 EXIT_CONFIG = 2
 #: Default SCHED_FIFO priority of the arm and the controller in realtime (as ros2_control's
-#: ``thread_priority``); the recorder keeps normal scheduling (its queues absorb the delays).
+#: ``thread_priority``).
 REALTIME_PRIORITY = 50
+#: The recorder (supervisor) runs this much lower, still SCHED_FIFO: it never delays the arm or
+#: the controller, and other work on the machine cannot starve its middleware threads (at normal
+#: scheduling, a loaded 2-core machine made it lose hundreds of messages per minute: its shared
+#: memory port overflowed while its receive thread waited for a CPU; bench/realtime_loop.py).
+RECORDER_PRIORITY_OFFSET = 10
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -76,7 +81,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="wall-clock safety timeout [s] (default 60 + 3 x duration)")
     p.add_argument("--priority", type=int, default=None,
                    help="realtime: SCHED_FIFO priority of the simulator and controller "
-                   f"processes (default {REALTIME_PRIORITY} if allowed; 0: normal scheduling)")
+                   f"processes (default {REALTIME_PRIORITY} if allowed; 0: normal scheduling); "
+                   f"the supervisor gets {RECORDER_PRIORITY_OFFSET} less (at least 1)")
 
 
 @dataclass
@@ -96,7 +102,8 @@ class Node:
         return self.returncode
 
     def tail(self, lines: int = 20) -> str:
-        self.log.flush()
+        if not self.log.closed:  # stop_all closed it: a failed run's report reads the file
+            self.log.flush()
         try:
             text = self.log_path.read_text(errors="replace")
         except OSError:
@@ -271,7 +278,8 @@ def bringup(
     """Run the graph; the result holds the exit status (0 ok, 1 a node failed, 2 config).
 
     ``priority``: SCHED_FIFO priority of the simulator and controller processes (None: 50 in
-    realtime when the configuration or ``mode`` says realtime, if the OS allows it; 0 never).
+    realtime when the configuration or ``mode`` says realtime, if the OS allows it; 0 never);
+    the supervisor's is ``RECORDER_PRIORITY_OFFSET`` lower (at least 1), 0 when ``priority`` is.
     ``extra_params`` maps a node name to further ``-p`` parameters.
     """
     t_start = time.monotonic()
@@ -317,9 +325,11 @@ def bringup(
     result = BringupResult(1, bag)
     order = ("simulator", "controller", "supervisor")
     try:
+        sup_priority = max(priority - RECORDER_PRIORITY_OFFSET, 1) if priority > 0 else 0
         sup = launcher.start("supervisor", [f"bag:={bag}", f"duration:={float(duration)!r}",
                                             f"ready_file:={ready}", *law_param,
-                                            *extra.get("supervisor", [])])  # fmt: skip
+                                            *extra.get("supervisor", [])],
+                             sup_priority)  # fmt: skip
         deadline = time.monotonic() + READY_TIMEOUT
         while not os.path.exists(ready):
             if sup.poll() is not None:
@@ -330,7 +340,7 @@ def bringup(
                 result.message = f"supervisor not ready after {READY_TIMEOUT:g} s"
                 return result
             time.sleep(0.02)
-        say(f"supervisor ready (pid {sup.proc.pid}): recording to {bag}")
+        say(f"supervisor ready (pid {sup.proc.pid}{_sched(sup, sup_priority)}): recording to {bag}")
         if arm == "sim":
             sim = launcher.start("simulator", extra.get("simulator", []), priority)
             say(f"simulator started (pid {sim.proc.pid}{_sched(sim, priority)})")

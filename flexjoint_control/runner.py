@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -29,7 +30,7 @@ from .reference import Phase
 from .supervisor import CycleRecord, DetachRecord, PhaseMachine, PhaseState
 from .task import TaskPlan
 
-__all__ = ["RunConfig", "RunResult", "build_loop", "load_run_config", "simulate"]
+__all__ = ["RunConfig", "RunResult", "build_loop", "load_run_config", "simulate", "trace"]
 
 Array = NDArray[np.float64]
 PHASES = [p.value for p in Phase]
@@ -117,6 +118,22 @@ class Loop:
 
 def build_loop(cfg: RunConfig, law: str | None = None) -> Loop:
     return Loop(cfg, law)
+
+
+def trace(cfg: RunConfig, duration: float, law: str | None = None) -> Iterator[tuple]:
+    """The closed loop sample by sample, (sample, reference, command, phase changed), for tests
+    and benchmarks; stops early on a non-finite command."""
+    loop = Loop(cfg, law)
+    n_trans = 0
+    for _ in range(math.floor(duration / cfg.sim.integrator.h + 1e-9)):
+        s = loop.sample
+        ref, cmd = loop.command(s)
+        changed = len(loop.machine.transitions) != n_trans
+        n_trans = len(loop.machine.transitions)
+        yield s, ref, cmd, changed
+        if not np.all(np.isfinite(cmd.U)):
+            return
+        loop.advance(cmd.U)
 
 
 def simulate(

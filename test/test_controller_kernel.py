@@ -27,7 +27,7 @@ from flexjoint_control.config import load_control_config
 from flexjoint_control.controller import Command, FlexibleController, RigidController
 from flexjoint_control.kernel_two_link import TwoLinkControlKernel
 from flexjoint_control.reference import Law, Reference
-from flexjoint_control.runner import load_run_config, simulate
+from flexjoint_control.runner import load_run_config, trace
 from flexjoint_control.task import TaskPlan
 
 CONFIG = "config/paper.yaml"
@@ -222,20 +222,14 @@ def test_kernel_equals_generic_stiffness_coupling_and_gains(setup):
 
 
 def _record(law: str, duration: float, every: int) -> list[tuple[Sample, Reference]]:
-    class Sink:
-        def __init__(self) -> None:
-            self.k = 0
-            self.seen: list[tuple[Sample, Reference]] = []
-
-        def write_step(self, sample, ref, cmd, phase_state, changed) -> None:
-            if self.k % every == 0 or changed:
-                self.seen.append((sample, ref))
-            self.k += 1
-
-    sink = Sink()
-    res = simulate(load_run_config(CONFIG), duration, law=law, sink=sink)
-    assert res.status == "ok", res.message
-    return sink.seen
+    """(sample, reference) pairs of the headless closed loop: every ``every``-th sample and
+    each one where the phase changes."""
+    seen = []
+    for k, (s, ref, cmd, changed) in enumerate(trace(load_run_config(CONFIG), duration, law)):
+        assert np.all(np.isfinite(cmd.U)), s.t
+        if k % every == 0 or changed:
+            seen.append((s, ref))
+    return seen
 
 
 @pytest.mark.parametrize("law", ["flexible", "rigid"])
