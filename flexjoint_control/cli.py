@@ -24,7 +24,8 @@ def _commands() -> dict[str, Command]:
     return COMMANDS
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The parser of every subcommand, or of ``only`` (the others' modules stay unimported)."""
     parser = argparse.ArgumentParser(
         prog="flexjoint",
         description="Flexible-joint arm with unilateral constraints: Moreau-Jean simulator and "
@@ -32,6 +33,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (help_, add_args, run) in _commands().items():
+        if only is not None and name != only:
+            continue
         p = sub.add_parser(name, help=help_, description=help_)
         add_args(p)
         p.set_defaults(run=run)
@@ -39,7 +42,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    only = argv[0] if argv and argv[0] in _commands() else None
+    parser = build_parser(only)
     args = parser.parse_args(argv)
     if getattr(args, "run", None) is None:
         parser.print_help()

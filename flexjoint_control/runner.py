@@ -43,13 +43,14 @@ class RunConfig:
     sim: SimConfig
     control: ControlConfig
     path: Path | None = None
+    #: the task plan checked on load (reused by the loop: building one costs ~60 ms)
+    plan: TaskPlan | None = field(default=None, compare=False, repr=False)
 
 
 def load_run_config(path: str | Path) -> RunConfig:
     """Load and validate every section of a parameter file, and that its task is feasible."""
-    cfg = RunConfig(load_sim_config(path), load_control_config(path), Path(path))
-    TaskPlan.from_config(cfg.control)
-    return cfg
+    control = load_control_config(path)
+    return RunConfig(load_sim_config(path), control, Path(path), TaskPlan.from_config(control))
 
 
 @dataclass
@@ -91,7 +92,10 @@ class Loop:
         model = build_model(cc.arm)  # the controller's own model (MuJoCo/Pinocchio data split)
         constraints = HalfPlaneSet.from_params(cc.constraints)
         self.controller = LAWS[law or cc.control.law](model, constraints, cc.control)
-        self.plan = TaskPlan.from_config(cc, model)
+        plan = cfg.plan
+        if plan is None or plan.source is not cc:
+            plan = TaskPlan.from_config(cc, model)
+        self.plan = plan
         self.machine = PhaseMachine(self.plan, cc.task, cc.control)
         self.limit_f = tuple(float(x) for x in cc.arm.torque_limit)
         self.state = self.plant.initial_state(cfg.sim.arm.initial)

@@ -122,7 +122,9 @@ class TaskPlan:
             )
         elbow = 1.0 if q0[1] >= 0.0 else -1.0
         try:
-            return cls(cfg.task, HalfPlaneSet.from_params(cfg.constraints), model, elbow)
+            plan = cls(cfg.task, HalfPlaneSet.from_params(cfg.constraints), model, elbow)
+            plan.source = cfg
+            return plan
         except ValueError as exc:
             msg = str(exc)
             key, sep, reason = msg.partition(": ")
@@ -149,6 +151,7 @@ class TaskPlan:
         self._nominal_t: float | None = None
         self._nominal: Array = np.zeros((JET_ORDER + 1, 2))
         self._event_cache: tuple[int, Event] | None = None
+        self.source: ControlConfig | None = None  # the configuration of from_config
         self.events_in_period = self._schedule()
         self._check_reachable()
 
