@@ -13,8 +13,11 @@ Tolerances and why:
   zero-order hold over the fast motor–spring mode (√(K/J) h ≈ 0.14) lets V rise by ~1e-6 at
   h = 1 ms; that window is checked separately: its rise must shrink at least as the first-order
   scheme's error (×2) when h is halved (measured ×3), i.e. it is discretisation, not the law;
-- V(τ₀ᵏ) bounded and not increasing: every cycle's V(τ₀) ≤ its first-round value, the mean of
-  rounds 4–6 within 10 % of that of rounds 2–3 (no growth), spread ≤ 30 % (bounded regime).
+- V(τ₀ᵏ) bounded and not increasing: at h = 1 ms every cycle's V(τ₀) ≤ its first-round value,
+  the mean of rounds 4–6 within 10 % of that of rounds 2–3 (no growth), spread ≤ 30 % (bounded
+  regime): from round 2 on, V(τ₀) takes two values ~9 % apart, as the first impact falls on one
+  sample or the next (t₀ on the 1 ms grid); at h = 0.5 ms that quantisation is gone and V(τ₀ᵏ)
+  is non-increasing cycle after cycle (relative 1e-6).
 """
 
 from __future__ import annotations
@@ -106,14 +109,29 @@ def _blend_rise(res, cfg, t_lo, t_hi):
     return total
 
 
-def test_V_rise_in_force_blends_is_discretisation(paper_run, tmp_path):
-    res, _, cfg = paper_run
-    rise_h = _blend_rise(res, cfg, 10.0, 17.3)  # round 2: floor and corner blends
+@pytest.fixture(scope="module")
+def half_step_run(tmp_path_factory):
+    """The paper run at h = 0.5 ms (everything else unchanged)."""
     text = Path(CONFIG).read_text().replace("h: 0.001", "h: 0.0005")
     assert text != Path(CONFIG).read_text()
-    (tmp_path / "half.yaml").write_text(text)
-    cfg2 = load_run_config(tmp_path / "half.yaml")
-    res2 = simulate(cfg2, 17.3)
+    path = tmp_path_factory.mktemp("half") / "half.yaml"
+    path.write_text(text)
+    cfg = load_run_config(path)
+    return simulate(cfg, 60.0), cfg
+
+
+def test_V_rise_in_force_blends_is_discretisation(paper_run, half_step_run):
+    res, _, cfg = paper_run
+    res2, cfg2 = half_step_run
+    rise_h = _blend_rise(res, cfg, 10.0, 17.3)  # round 2: floor and corner blends
     rise_h2 = _blend_rise(res2, cfg2, 10.0, 17.3)
     assert 0.0 < rise_h <= 3e-6, rise_h
     assert rise_h2 <= rise_h / 2.0, (rise_h, rise_h2)
+
+
+def test_theorem1_V_tau0_nonincreasing_without_impact_time_quantisation(half_step_run):
+    res, _ = half_step_run
+    assert res.status == "ok" and len(res.cycles) == 12
+    for added in (("floor",), ("wall",)):
+        V = np.array([c.V_tau_0 for c in res.cycles if c.added == added])
+        assert np.all(V[1:] <= V[:-1] * (1.0 + 1e-6)), V
