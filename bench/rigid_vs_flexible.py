@@ -1,8 +1,9 @@
 """§7.1, compensation of flexibilities: rigid Slotine–Li vs the flexible controller (4)–(5).
 
 For K = 200, 2000 and 5000 N·m/rad, runs both controllers headless on the paper's task and prints
-the tip tracking error from the second round on (max and RMS, all phases and free phases), the
-ratio rigid / flexible, and writes the x/y figures (Figs. 4, 5, 7) under bench/out/.
+the tip tracking error from the second round on (max and RMS: all phases, free phases, and free +
+constrained phases, where q_d is not deformed on purpose), the ratio rigid / flexible, and
+writes the x/y figures (Figs. 4, 5, 7) under bench/out/.
 
     .venv/bin/python bench/rigid_vs_flexible.py [--duration 30]
 """
@@ -16,7 +17,7 @@ import numpy as np
 
 from flexjoint_common.config import default_config_path
 from flexjoint_control.overrides import apply_overrides
-from flexjoint_control.runner import load_run_config, simulate
+from flexjoint_control.runner import PHASES, load_run_config, simulate
 
 
 def main() -> None:
@@ -32,7 +33,7 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     base = default_config_path()
     print(f"{'K':>6} {'law':>9} {'max err':>10} {'rms err':>10} {'free max':>10} "
-          f"{'free rms':>10} {'max |U|':>8}")
+          f"{'free rms':>10} {'f+c max':>10} {'f+c rms':>10} {'max |U|':>8}")
     for K in (200.0, 2000.0, 5000.0):
         cfg = load_run_config(apply_overrides(base, [f"arm.stiffness=[{K}, {K}]"]))
         rows = {}
@@ -41,11 +42,14 @@ def main() -> None:
             r = simulate(cfg, args.duration, law=law)
             err = np.linalg.norm(r.tip - r.p_d, axis=1)
             sel = r.t >= 10.5  # from the second round on: the initial transient excluded
-            free = sel & (r.phase == 0)
-            rows[law] = (err[sel].max(), np.sqrt(np.mean(err[sel] ** 2)), err[free].max(),
-                         np.sqrt(np.mean(err[free] ** 2)))
-            print(f"{K:6.0f} {law:>9} {rows[law][0]:10.2e} {rows[law][1]:10.2e} "
-                  f"{rows[law][2]:10.2e} {rows[law][3]:10.2e} {np.abs(r.U_cmd).max():8.1f}")
+            free = sel & (r.phase == PHASES.index("free"))
+            # tracking phases: free and constrained (the transitions and the take-off deform
+            # q_d on purpose: the approach aims below the surface, (7)–(9), (19))
+            track = free | (sel & (r.phase == PHASES.index("constrained")))
+            rows[law] = tuple(f(err[m]) for m in (sel, free, track) for f in (
+                np.max, lambda e: np.sqrt(np.mean(e ** 2))))
+            print(f"{K:6.0f} {law:>9} " + " ".join(f"{x:10.2e}" for x in rows[law])
+                  + f" {np.abs(r.U_cmd).max():8.1f}")
             for i, lab in enumerate("xy"):
                 axs[i].plot(r.t, r.tip[:, i], lw=0.7, label=f"{lab} ({law})")
         for i, lab in enumerate("xy"):
@@ -57,7 +61,7 @@ def main() -> None:
         fig.tight_layout()
         fig.savefig(args.out / f"sec71_K{K:.0f}.png", dpi=110)
         plt.close(fig)
-        ratio = [rows["rigid"][i] / rows["flexible"][i] for i in range(4)]
+        ratio = [rows["rigid"][i] / rows["flexible"][i] for i in range(6)]
         print(f"{K:6.0f} {'ratio':>9} " + " ".join(f"{x:10.1f}" for x in ratio))
     print(f"figures: {args.out}/sec71_K*.png")
 
