@@ -136,6 +136,7 @@ from flexjoint_common.ros_params import (
 from flexjoint_common.ros_params import (
     params_files,
 )
+from flexjoint_common.ros_signals import STOP, init_ros
 from flexjoint_common.schema import ConfigError, read_param_file
 from flexjoint_sim.command_gate import CommandGate, Verdict
 from flexjoint_sim.config import SIM_SECTIONS, SimConfig
@@ -559,7 +560,7 @@ class SimulatorNode(Node):
             self._run_realtime_thread(executor)
 
     def _ok(self) -> bool:
-        return self.context.ok()
+        return self.context.ok() and not STOP  # SIGINT/SIGTERM: stop between steps
 
     def _run_lockstep(self, executor: Any) -> None:
         timeout_ns = round(self.config.simulator.lockstep_timeout * _NS)
@@ -694,7 +695,7 @@ def main(args: Sequence[str] | None = None) -> int:
         except ConfigError as exc:
             return _fail(f"invalid configuration: {path}: {exc}")
     try:
-        rclpy.init(args=argv)
+        init_ros(argv)  # our SIGINT/SIGTERM handlers (flexjoint_common.ros_signals)
     except Exception as exc:  # rcl rejects the arguments or a parameter file
         return _fail(f"invalid ROS arguments: {exc}")
     node = None
