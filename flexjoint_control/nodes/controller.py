@@ -92,6 +92,7 @@ from flexjoint_common.ros_io import (
     task_phase_qos,
 )
 from flexjoint_common.sample import Sample
+from flexjoint_common.throttled_log import ThrottledLog
 
 from ..controller import LAWS
 from ..supervisor import PhaseMachine
@@ -158,6 +159,7 @@ class ControllerNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, automatically_declare_parameters_from_overrides=True, **kwargs)
+        self._tlog = ThrottledLog(self.get_logger())  # error paths (throttled_log)
         self.config, self.settings, _ = configure(self, NODE_NAME, _params())
         cc = self.config
         model = build_model(cc.arm)  # the controller's own model
@@ -236,9 +238,7 @@ class ControllerNode(Node):
                 complete = offer(slot, data)
             except ValueError as exc:
                 self.counters["malformed"] += 1
-                self.get_logger().warn(
-                    f"undecodable state message ignored: {exc}", throttle_duration_sec=1.0
-                )
+                self._tlog("warn", "undecodable", f"undecodable state message ignored: {exc}")
                 return
             if complete is not None:
                 self._on_sample(complete)
@@ -285,9 +285,9 @@ class ControllerNode(Node):
                 self._held = fields
                 return
             # still commanded: the arm or this node stalled, samples are missing; go on
-            self.get_logger().warn(
-                f"{jump}, the arm still running: the arm or this node stalled; the task goes on",
-                throttle_duration_sec=1.0,
+            self._tlog(
+                "warn", "stall",
+                f"{jump}, the arm still running: the arm or this node stalled; the task goes on"
             )
         if stamp < self._origin_ns:
             self.counters["samples_before_origin"] += 1
@@ -304,7 +304,7 @@ class ControllerNode(Node):
             )  # fmt: skip
         except ValueError as exc:
             self.counters["bad_samples"] += 1
-            self.get_logger().error(f"sample ignored: {exc}", throttle_duration_sec=1.0)
+            self._tlog("error", "bad_sample", f"sample ignored: {exc}")
             return
         try:
             ref = machine.update(sample, lambda r: law.compute(sample, r).V)
@@ -313,16 +313,16 @@ class ControllerNode(Node):
             V = float(cmd.V)
         except Exception as exc:  # the core must not stop the node: nothing is published
             self.counters["core_errors"] += 1
-            self.get_logger().error(
-                f"control law failed at t = {sample.t:.4f} s: {type(exc).__name__}: {exc}",
-                throttle_duration_sec=1.0,
+            self._tlog(
+                "error", "core_error",
+                f"control law failed at t = {sample.t:.4f} s: {type(exc).__name__}: {exc}"
             )
             return
         if not (math.isfinite(V) and all(map(math.isfinite, U))):
             self.counters["non_finite"] += 1
-            self.get_logger().error(
-                f"non-finite command at t = {sample.t:.4f} s (U = {U}, V = {V}): not published",
-                throttle_duration_sec=1.0,
+            self._tlog(
+                "error", "non_finite",
+                f"non-finite command at t = {sample.t:.4f} s (U = {U}, V = {V}): not published"
             )
             return
         out = (command_to_cdr(U, stamp, self.joints), lyapunov_cdr(V))
@@ -356,8 +356,7 @@ class ControllerNode(Node):
                 int(data["cycle"]), str(data["phase"]), tuple(data["active"]),
             )  # fmt: skip
         except (ValueError, TypeError, KeyError) as exc:
-            self.get_logger().warn(f"{contract.TASK_PHASE} ignored: {exc}",
-                                   throttle_duration_sec=1.0)  # fmt: skip
+            self._tlog("warn", "task_phase", f"{contract.TASK_PHASE} ignored: {exc}")
             return
         task, origin_ns = origin
         if task == self._abandoned_task:
@@ -430,7 +429,7 @@ class ControllerNode(Node):
 
     def _disagree(self, what: str) -> None:
         self.counters["phase_disagreements"] += 1
-        self.get_logger().warn(f"task phase disagreement: {what}", throttle_duration_sec=1.0)
+        self._tlog("warn", "disagreement", f"task phase disagreement: {what}")
 
     # -- housekeeping (between events) ------------------------------------------------------------
     def state(self) -> str:
@@ -491,10 +490,10 @@ class ControllerNode(Node):
         ):
             self._stale = True
             self.counters["stale_events"] += 1
-            self.get_logger().warn(
+            self._tlog(
+                "warn", "stale",
                 f"no complete sample for {(now - self._last_sample_wall) / 1e6:.1f} ms: "
-                "stale states, publishing nothing until they resume",
-                throttle_duration_sec=1.0,
+                "stale states, publishing nothing until they resume"
             )
         if self._unsent and self._pub_cmd.get_subscription_count() > 0:
             self._unsent = False

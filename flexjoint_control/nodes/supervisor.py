@@ -115,6 +115,7 @@ from flexjoint_common.ros_io import (
     task_phase_qos,
 )
 from flexjoint_common.schema import ConfigError
+from flexjoint_common.throttled_log import ThrottledLog
 
 from .. import bag as bagmod
 from ..controller import LAWS
@@ -202,6 +203,7 @@ class SupervisorNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, automatically_declare_parameters_from_overrides=True, **kwargs)
+        self._tlog = ThrottledLog(self.get_logger())  # error paths (throttled_log)
         self.config, self.settings, raw_params = configure(self, NODE_NAME, _params())
         cc = self.config
         s = self.settings
@@ -332,7 +334,7 @@ class SupervisorNode(Node):
                 if self.writer.failure is not None:  # disk full, I/O error: recording stopped
                     self._recording_failed()
                 else:
-                    self.get_logger().error(f"bag write failed: {exc}", throttle_duration_sec=1.0)
+                    self._tlog("error", "bag_write", f"bag write failed: {exc}")
                 return
             recorded[topic] += 1
             if slot is not None:
@@ -361,16 +363,16 @@ class SupervisorNode(Node):
             n = int(status.total_count_change)
             if self._origin_ns is None:  # e.g. while a writer and the recorder match
                 self.lost_before_origin[topic] += n
-                self.get_logger().warn(
-                    f"{topic}: {n} message(s) lost by the middleware before the task started",
-                    throttle_duration_sec=1.0,
+                self._tlog(
+                    "warn", "lost_before_task",
+                    f"{topic}: {n} message(s) lost by the middleware before the task started"
                 )
                 return
             self.lost[topic] += n
-            self.get_logger().error(
+            self._tlog(
+                "error", "lost",
                 f"{topic}: {n} message(s) lost by the middleware before the recorder got them "
-                f"({self.lost[topic]} in all)",
-                throttle_duration_sec=1.0,
+                f"({self.lost[topic]} in all)"
             )
 
         return callback
@@ -401,7 +403,7 @@ class SupervisorNode(Node):
             fields = self._assembler.offer(slot, data)
         except ValueError as exc:
             self.counters["malformed"] += 1
-            self.get_logger().warn(f"undecodable state message: {exc}", throttle_duration_sec=1.0)
+            self._tlog("warn", "undecodable", f"undecodable state message: {exc}")
             return
         if fields is None:
             return
@@ -410,9 +412,9 @@ class SupervisorNode(Node):
         if self._stale:
             self._stale = False
             self._next_diag = 0  # the change is reported at once
-            self.get_logger().info(
-                f"arm states resumed after {(now - self._last_sample_wall) / 1e6:.1f} ms",
-                throttle_duration_sec=1.0,
+            self._tlog(
+                "info", "resumed",
+                f"arm states resumed after {(now - self._last_sample_wall) / 1e6:.1f} ms"
             )
         self._last_sample_wall = now
         stamp = fields[0].stamp_ns
@@ -430,9 +432,11 @@ class SupervisorNode(Node):
             if not fields[1].effort.any():  # ... onto a braked arm (motor effort 0): waiting
                 self._restarted(f"{jump} (> restart_gap) and the arm is braked")
             else:  # still commanded: the arm or this node stalled, samples are missing
-                self.get_logger().warn(f"{jump}, the arm still running: the arm or this node "
-                                       "stalled; the task goes on",
-                                       throttle_duration_sec=1.0)  # fmt: skip
+                self._tlog(
+                    "warn", "stall",
+                    f"{jump}, the arm still running: the arm or this node "
+                    "stalled; the task goes on"
+                )
         self._last_stamp = stamp
         if self._origin_ns is None:
             if self._latest is None:
@@ -494,7 +498,7 @@ class SupervisorNode(Node):
             sample = sample_from_fields(js, ms, cs, self._joint_list, self._constraint_list, t)
         except ValueError as exc:
             self.counters["bad_samples"] += 1
-            self.get_logger().error(f"sample ignored: {exc}", throttle_duration_sec=1.0)
+            self._tlog("error", "bad_sample", f"sample ignored: {exc}")
             return
         law = self.law
         n = len(machine.transitions)
@@ -503,9 +507,9 @@ class SupervisorNode(Node):
             p_d, p_nc = machine.task_points(t)
         except Exception as exc:  # the core must not stop the recorder
             self.counters["core_errors"] += 1
-            self.get_logger().error(
-                f"phase logic failed at t = {t:.4f} s: {type(exc).__name__}: {exc}",
-                throttle_duration_sec=1.0,
+            self._tlog(
+                "error", "phase_error",
+                f"phase logic failed at t = {t:.4f} s: {type(exc).__name__}: {exc}"
             )
             return
         self.counters["samples_processed"] += 1
@@ -581,10 +585,10 @@ class SupervisorNode(Node):
             self._stale = True
             self.counters["stale_events"] += 1
             self._next_diag = 0
-            self.get_logger().warn(
+            self._tlog(
+                "warn", "stale",
                 f"no arm sample for {(now - self._last_sample_wall) / 1e6:.1f} ms: the arm's "
-                "states are stale (simulator or driver stopped?); recording goes on",
-                throttle_duration_sec=1.0,
+                "states are stale (simulator or driver stopped?); recording goes on"
             )
         if now >= self._next_diag:
             self._next_diag = now + self._diag_period_ns

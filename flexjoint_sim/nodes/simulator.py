@@ -138,6 +138,7 @@ from flexjoint_common.ros_params import (
 )
 from flexjoint_common.ros_signals import STOP, init_ros
 from flexjoint_common.schema import ConfigError, read_param_file
+from flexjoint_common.throttled_log import ThrottledLog
 from flexjoint_sim.command_gate import CommandGate, Verdict
 from flexjoint_sim.config import SIM_SECTIONS, SimConfig
 from flexjoint_sim.plant import Plant
@@ -284,10 +285,7 @@ class SimulatorNode(Node):
         # state -> command latency (realtime): histogram of 10 µs bins, the last one open
         self._latency_hist = [0] * (_LATENCY_BINS + 1)
         self._latency_max = 0
-        # refused commands: next log time [monotonic ns] and refusals not logged since, by
-        # [rejected, ignored in fault]
-        self._refusal_log_due = {False: 0, True: 0}
-        self._refusals_unlogged = {False: 0, True: 0}
+        self._tlog = ThrottledLog(self.get_logger())  # refused commands (throttled_log)
         self.get_logger().info(
             f"{self.mode} arm {list(cfg.arm.joints)}, constraints {list(cfg.constraints.names)}, "
             f"h = {cfg.integrator.h:g} s, qos {self.settings.qos_reliability}; waiting for "
@@ -391,25 +389,15 @@ class SimulatorNode(Node):
             self._log_refusal(contract.EFFORT_COMMANDS, verdict)
 
     def _log_refusal(self, topic: str, verdict: Verdict) -> None:
-        # throttled here, not by rclpy: its throttle_duration_sec costs ~0.25 ms per call even
-        # when it prints nothing, a quarter of the executor's period at 1 kHz of bad commands
-        ignored = verdict.reason == "ignored_in_fault"
-        now = time.monotonic_ns()
-        due = self._refusal_log_due
-        if now < due[ignored]:
-            self._refusals_unlogged[ignored] += 1
-            return
-        more = self._refusals_unlogged[ignored]
-        self._refusals_unlogged[ignored] = 0
-        extra = f" (and {more} more since the last report)" if more else ""
-        if ignored:
-            due[True] = now + 5 * _NS
-            self.get_logger().info(
-                f"{topic}: ignored, fault latched (call {contract.RESET_FAULT}){extra}"
-            )
+        # throttled by ThrottledLog, not by rclpy (whose throttle costs ~0.2 ms per call even
+        # when it prints nothing: a fifth of the period at 1 kHz of bad commands)
+        if verdict.reason == "ignored_in_fault":
+            self._tlog("info", "ignored",
+                       f"{topic}: ignored, fault latched (call {contract.RESET_FAULT})",
+                       period=5.0)  # fmt: skip
         else:
-            due[False] = now + _NS
-            self.get_logger().warn(f"{topic} rejected ({verdict.reason}): {verdict.detail}{extra}")
+            self._tlog("warn", "rejected",
+                       f"{topic} rejected ({verdict.reason}): {verdict.detail}")  # fmt: skip
 
     def _on_reset_fault(
         self, request: Trigger.Request, response: Trigger.Response
