@@ -44,6 +44,35 @@ class _UnsupportedError(Exception):
     """The kernel does not cover this input: the caller takes the generic path."""
 
 
+def _delassus(rows: list, i11: float, i12: float, i22: float) -> tuple[float, ...]:
+    """A = ∇g M⁻¹ ∇gᵀ of one or two regulated rows ``(i, ∇g_i1, ∇g_i2, …)``: ``(A,)`` or
+    ``(A11, A12, A21, A22, det A)``; _UnsupportedError if singular (the generic path raises)."""
+    if len(rows) == 1:
+        ((_, g1, g2, _, _),) = rows
+        A = g1 * (i11 * g1 + i12 * g2) + g2 * (i12 * g1 + i22 * g2)
+        if not A != 0.0:  # zero or NaN
+            raise _UnsupportedError
+        return (A,)
+    (i, ga1, ga2, _, _), (j, gb1, gb2, _, _) = rows
+    ua1, ua2 = i11 * ga1 + i12 * ga2, i12 * ga1 + i22 * ga2  # M⁻¹∇g_iᵀ
+    ub1, ub2 = i11 * gb1 + i12 * gb2, i12 * gb1 + i22 * gb2
+    A11, A12 = ga1 * ua1 + ga2 * ua2, ga1 * ub1 + ga2 * ub2
+    A21, A22 = gb1 * ua1 + gb2 * ua2, gb1 * ub1 + gb2 * ub2
+    dA = A11 * A22 - A12 * A21
+    if not dA != 0.0 or i == j:
+        raise _UnsupportedError
+    return (A11, A12, A21, A22, dA)
+
+
+def _solve(A: tuple[float, ...], b: Any) -> tuple[float, ...]:
+    """A⁻¹b for a :func:`_delassus` result (Cramer's rule for two rows)."""
+    if len(A) == 1:
+        return (b[0] / A[0],)
+    A11, A12, A21, A22, dA = A
+    b0, b1 = b
+    return ((A22 * b0 - A12 * b1) / dA, (A11 * b1 - A21 * b0) / dA)
+
+
 def _make_command_factory() -> Any:
     # ``Command(...)`` without the frozen dataclass ``__init__`` (hot path, like the plant's
     # ``make_sample``); imported lazily: controller.py imports this module
@@ -307,29 +336,14 @@ class TwoLinkControlKernel:
                     -2.0 * (dg1 * a1 + dg2 * a2) - (ddg1 * v1 + ddg2 * v2)
                     - (gr1 * mr1 + gr2 * mr2)
                 )
-            if len(rows) == 1:
-                ((_, gr1, gr2, _, _),) = rows
-                A = gr1 * (i11 * gr1 + i12 * gr2) + gr2 * (i12 * gr1 + i22 * gr2)
-                if not A != 0.0:  # zero or NaN: the generic path raises
-                    raise _UnsupportedError
-                dl = rhs[0] / A
-                dlam = (dl,)
-                r1 += gr1 * dl
-                r2 += gr2 * dl
-            else:
-                (_, ga1, ga2, _, _), (_, gb1, gb2, _, _) = rows
-                ua1, ua2 = i11 * ga1 + i12 * ga2, i12 * ga1 + i22 * ga2
-                ub1, ub2 = i11 * gb1 + i12 * gb2, i12 * gb1 + i22 * gb2
-                A11, A12 = ga1 * ua1 + ga2 * ua2, ga1 * ub1 + ga2 * ub2
-                A21, A22 = gb1 * ua1 + gb2 * ua2, gb1 * ub1 + gb2 * ub2
-                dA = A11 * A22 - A12 * A21
-                if not dA != 0.0:  # singular: the generic path raises
-                    raise _UnsupportedError
-                dla = (A22 * rhs[0] - A12 * rhs[1]) / dA
-                dlb = (A11 * rhs[1] - A21 * rhs[0]) / dA
-                dlam = (dla, dlb)
-                r1 += ga1 * dla + gb1 * dlb
-                r2 += ga2 * dla + gb2 * dlb
+            delassus = _delassus(rows, i11, i12, i22)  # reused by the snap level and λ_d
+            dlam = _solve(delassus, rhs)
+            dr1 = dr2 = 0.0  # ∇gᵀλ̇
+            for (_, gr1, gr2, _, _), dl in zip(rows, dlam, strict=True):
+                dr1 += gr1 * dl
+                dr2 += gr2 * dl
+            r1 += dr1
+            r2 += dr2
         j1 = i11 * r1 + i12 * r2
         j2 = i12 * r1 + i22 * r2
         ddC11 = ddh * v2 + 2.0 * dh * a2 + h * j2
@@ -380,31 +394,18 @@ class TwoLinkControlKernel:
                     - (d3g1 * v1 + d3g2 * v2) - (gr1 * mr1 + gr2 * mr2)
                 )
                 dw.append((gr1 * W11 + gr2 * W21, gr1 * W12 + gr2 * W22))  # (∇g W) row
+            ddlam = _solve(delassus, rhs2)
+            # Λ = −A⁻¹ ∇g W, column by column; B = (1 + 2K_f) ∇gᵀΛ (row-major)
+            col1 = _solve(delassus, [w[0] for w in dw])
+            col2 = _solve(delassus, [w[1] for w in dw])
             kf2 = 1.0 + 2.0 * Kf
-            if len(rows) == 1:
-                ((_, gr1, gr2, _, _),) = rows
-                A = gr1 * (i11 * gr1 + i12 * gr2) + gr2 * (i12 * gr1 + i22 * gr2)
-                ddlam = (rhs2[0] / A,)
-                L1, L2 = -dw[0][0] / A, -dw[0][1] / A  # Λ (1 × 2)
-                B = (kf2 * gr1 * L1, kf2 * gr1 * L2, kf2 * gr2 * L1, kf2 * gr2 * L2)
-            else:
-                (_, ga1, ga2, _, _), (_, gb1, gb2, _, _) = rows
-                ua1, ua2 = i11 * ga1 + i12 * ga2, i12 * ga1 + i22 * ga2
-                ub1, ub2 = i11 * gb1 + i12 * gb2, i12 * gb1 + i22 * gb2
-                A11, A12 = ga1 * ua1 + ga2 * ua2, ga1 * ub1 + ga2 * ub2
-                A21, A22 = gb1 * ua1 + gb2 * ua2, gb1 * ub1 + gb2 * ub2
-                dA = A11 * A22 - A12 * A21
-                ddlam = (
-                    (A22 * rhs2[0] - A12 * rhs2[1]) / dA,
-                    (A11 * rhs2[1] - A21 * rhs2[0]) / dA,
-                )
-                (wa1, wa2), (wb1, wb2) = dw
-                La1, La2 = -(A22 * wa1 - A12 * wb1) / dA, -(A22 * wa2 - A12 * wb2) / dA
-                Lb1, Lb2 = -(A11 * wb1 - A21 * wa1) / dA, -(A11 * wb2 - A21 * wa2) / dA
-                B = (
-                    kf2 * (ga1 * La1 + gb1 * Lb1), kf2 * (ga1 * La2 + gb1 * Lb2),
-                    kf2 * (ga2 * La1 + gb2 * Lb1), kf2 * (ga2 * La2 + gb2 * Lb2),
-                )
+            b11 = b12 = b21 = b22 = 0.0
+            for (_, gr1, gr2, _, _), L1, L2 in zip(rows, col1, col2, strict=True):
+                b11 -= gr1 * L1
+                b12 -= gr1 * L2
+                b21 -= gr2 * L1
+                b22 -= gr2 * L2
+            B = (kf2 * b11, kf2 * b12, kf2 * b21, kf2 * b22)
 
         # q_r jets and s₁ (Section 3)
         qt1, qt2 = q1 - d01, q2 - d02
@@ -483,36 +484,18 @@ class TwoLinkControlKernel:
             F2 = -Mddqr2 + (C21 * s11 + g1 * s12_) + (k21 * x1 + k22 * x2)
             mf1 = i11 * F1 + i12 * F2
             mf2 = i12 * F1 + i22 * F2
-            if len(rows) == 1:
-                ((i, gr1, gr2, dgq, ls),) = rows
-                A = gr1 * (i11 * gr1 + i12 * gr2) + gr2 * (i12 * gr1 + i22 * gr2)
-                if not A != 0.0:  # zero or NaN: the generic path raises
-                    raise _UnsupportedError
-                lam_i = ls + ((dgq - (gr1 * mf1 + gr2 * mf2)) / A) / kf1
+            # (15): λ_d = λ* + A⁻¹b / (1 + K_f), b = ∇̇g q̇ − ∇g M⁻¹F (A from the jerk level)
+            corr = _solve(delassus, [dgq - (gr1 * mf1 + gr2 * mf2)
+                                     for _, gr1, gr2, dgq, _ in rows])  # fmt: skip
+            Pd1 = Pd2 = 0.0
+            for (i, gr1, gr2, _, ls), c in zip(rows, corr, strict=True):
+                lam_i = ls + c / kf1
                 lam[i] = lam_i
-                Pd1, Pd2 = gr1 * lam_i, gr2 * lam_i
-            else:
-                (i, ga1, ga2, dga, lsa), (j, gb1, gb2, dgb, lsb) = rows
-                ua1, ua2 = i11 * ga1 + i12 * ga2, i12 * ga1 + i22 * ga2  # M⁻¹∇g_iᵀ
-                ub1, ub2 = i11 * gb1 + i12 * gb2, i12 * gb1 + i22 * gb2
-                A11 = ga1 * ua1 + ga2 * ua2  # Delassus matrix of the regulated set
-                A12 = ga1 * ub1 + ga2 * ub2
-                A21 = gb1 * ua1 + gb2 * ua2
-                A22 = gb1 * ub1 + gb2 * ub2
-                ba = dga - (ga1 * mf1 + ga2 * mf2)
-                bb = dgb - (gb1 * mf1 + gb2 * mf2)
-                dA = A11 * A22 - A12 * A21
-                if not dA != 0.0 or i == j:  # singular: the generic path raises
-                    raise _UnsupportedError
-                lam_a = lsa + ((A22 * ba - A12 * bb) / dA) / kf1
-                lam_b = lsb + ((A11 * bb - A21 * ba) / dA) / kf1
-                lam[i] = lam_a
-                lam[j] = lam_b
-                Pd1 = ga1 * lam_a + gb1 * lam_b
-                Pd2 = ga2 * lam_a + gb2 * lam_b
+                Pd1 += gr1 * lam_i
+                Pd2 += gr2 * lam_i
             U1 = U1 - kf1 * Pd1 + Kf * P1
             U2 = U2 - kf1 * Pd2 + Kf * P2
-            # force terms ∇gᵀμ: μ̇ = K_f λ̇ − (1 + K_f) λ̇*, μ̈ = −λ̈* (.rigid module docstring)
+            # force terms ∇gᵀμ: μ̇ = (1 + 2K_f)λ̇ − 2(1 + K_f)λ̇*, μ̈ likewise (.rigid docstring)
             dlt, ddlt = ref.dlambda_target, ref.ddlambda_target
             dlt = dlt.tolist() if dlt is not None else None
             ddlt = ddlt.tolist() if ddlt is not None else None
