@@ -83,6 +83,8 @@ class LinkMotion:
     dG: Array
     ddG: Array
     dlambda: Array  # λ̇ on the regulated set from the jerk-level constraint (empty without one)
+    Minv: Array
+    delassus: Array | None = None  # A = ∇g M⁻¹ ∇gᵀ of the regulated set
     ddlambda0: Array | None = None  # λ̈ = ddlambda0 + ddlambda_dU @ U (snap level), (p,)
     ddlambda_dU: Array | None = None  # (p, n)
 
@@ -146,6 +148,7 @@ def link_motion(
         dlam = np.linalg.solve(A, -2.0 * dD @ ddq - ddD @ dq - D @ (Minv @ r))
         r = r + D.T @ dlam
     else:
+        A = None
         dlam = np.zeros(0)
     d3q = Minv @ r
     _, _, ddC = model.C_jet(q, dq, ddq, d3q)
@@ -166,7 +169,7 @@ def link_motion(
         )
         ddlam_dU = -np.linalg.solve(A, D @ Minv @ model.K @ Jinv)
     return LinkMotion(
-        q, dq, ddq, d3q, M, dM, ddM, C, dC, ddC, G, dG, ddG, dlam, ddlam0, ddlam_dU
+        q, dq, ddq, d3q, M, dM, ddM, C, dC, ddC, G, dG, ddG, dlam, Minv, A, ddlam0, ddlam_dU
     )
 
 
@@ -242,10 +245,8 @@ def rigid_terms(
         U_c0 = U_r - (1.0 + Kf) * (grad.T @ lam_star) + Kf * P_q
         theta_tilde0 = sample.theta - qd[0] - model.K_inv @ U_c0
         F = -M @ ddq_r + (C + g1 * np.eye(model.n)) @ s1 + model.K @ (q_tilde - theta_tilde0)
-        Minv = np.linalg.inv(M)
-        A = grad @ Minv @ grad.T  # Delassus matrix of the regulated set
-        b = dgrad @ lm.dq - grad @ (Minv @ F)
-        lam_d_S = lam_star + np.linalg.solve(A, b) / (1.0 + Kf)
+        b = dgrad @ lm.dq - grad @ (lm.Minv @ F)
+        lam_d_S = lam_star + np.linalg.solve(lm.delassus, b) / (1.0 + Kf)
         lambda_d[list(S)] = lam_d_S
         P_d = grad.T @ lam_d_S
         U_r = U_r - (1.0 + Kf) * P_d + Kf * P_q
