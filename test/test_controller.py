@@ -202,23 +202,26 @@ def test_tip_jacobian_second_derivative_matches_fd(setup):
         _close(got, expect, np.abs(got).max())
 
 
-def _sliding_motion(model, constraints, rows, x0, U_of, t_end):
-    """Accurate solution of (1) in persistent contact with the constraints ``rows``.
+def _contact_acceleration(model, constraints, rows, x):
+    """(λ on ``rows``, q̈) of (1) in persistent contact: λ from the acceleration-level
+    constraint ∇g q̈ + ∇̇g q̇ = 0 (index reduction)."""
+    n = model.n
+    q, th, dq = x[:n], x[n : 2 * n], x[2 * n : 3 * n]
+    D = constraints.grad_gap(model, q)[rows]
+    dD = constraints.dgrad_gap(model, q, dq)[rows]
+    Minv = np.linalg.inv(model.M(q))
+    free = model.K @ (th - q) - model.C(q, dq) @ dq - model.G(q)
+    lam = np.linalg.solve(D @ Minv @ D.T, -dD @ dq - D @ Minv @ free)
+    return lam, Minv @ (free + D.T @ lam)
 
-    λ from the acceleration-level constraint ∇g q̈ + ∇̇g q̇ = 0 (index reduction), so the motion
-    stays on the constraint up to the integrator's tolerance.
-    """
+
+def _sliding_motion(model, constraints, rows, x0, U_of, t_end):
+    """Accurate solution of (1) in persistent contact with the constraints ``rows``, which
+    stays on them up to the integrator's tolerance."""
     n = model.n
 
     def lam_acc(x):
-        q, th, dq = x[:n], x[n : 2 * n], x[2 * n : 3 * n]
-        tau = model.K @ (th - q)
-        D = constraints.grad_gap(model, q)[rows]
-        dD = constraints.dgrad_gap(model, q, dq)[rows]
-        Minv = np.linalg.inv(model.M(q))
-        free = tau - model.C(q, dq) @ dq - model.G(q)
-        lam = np.linalg.solve(D @ Minv @ D.T, -dD @ dq - D @ Minv @ free)
-        return lam, Minv @ (free + D.T @ lam)
+        return _contact_acceleration(model, constraints, rows, x)
 
     def f(t, x):
         q, th = x[:n], x[n : 2 * n]
@@ -305,17 +308,11 @@ def test_closed_loop_V_nonincreasing_on_constrained_motion(setup, fast):
                          pj[0].copy(), pj[0].copy(), dlam, ddlam)
 
     def contact(x):
-        q, th, dq = x[:n], x[n : 2 * n], x[2 * n : 3 * n]
-        tau = model.K @ (th - q)
-        D = constraints.grad_gap(model, q)[[floor]]
-        dD = constraints.dgrad_gap(model, q, dq)[[floor]]
-        Minv = np.linalg.inv(model.M(q))
-        free = tau - model.C(q, dq) @ dq - model.G(q)
-        lam = np.linalg.solve(D @ Minv @ D.T, -dD @ dq - D @ Minv @ free)
+        lam, ddq = _contact_acceleration(model, constraints, [floor], x)
         s = _sample(model, constraints, x, 0.0)
         full = np.zeros(m)
         full[floor] = lam[0]
-        return s, full, Minv @ (free + D.T @ lam), tau
+        return s, full, ddq, s.tau_spring
 
     def command(t, x):
         from dataclasses import replace
