@@ -21,6 +21,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .config import ArmParams
+from .jit import ENABLED as JIT_ENABLED
+from .jit import njit
 
 __all__ = ["ArmModel", "TwoLinkArm", "build_model", "ik_jet", "ik_jet_generic"]
 
@@ -274,62 +276,27 @@ class TwoLinkArm(ArmModel):
         return np.stack([z.real, z.imag], axis=1)
 
     def ik_jet(self, p_jet: Array, elbow: float) -> Array:
-        """:func:`ik_jet` in plain floats, closed form up to the 4th derivative.
+        """:func:`ik_jet` in closed form up to the 4th derivative (:func:`_ik_jet_two_link`).
 
-        With φ₁ = q₁, φ₂ = q₁ + q₂, e_i = (cos φ_i, sin φ_i) and e_i⊥ its rotation by +π/2,
-        p = l₁e₁ + l₂e₂ and, per link, the derivatives of e(φ(t)) are
-        ė = φ̇ e⊥,  ë = φ̈ e⊥ − φ̇² e,  e⃛ = (φ⃛ − φ̇³) e⊥ − 3φ̇φ̈ e,
-        e⁽⁴⁾ = (φ⁽⁴⁾ − 6φ̇²φ̈) e⊥ − (4φ̇φ⃛ + 3φ̈² − φ̇⁴) e.
-        The unknown φ⁽ᵏ⁾ enters through B = [l₁e₁⊥ | l₂e₂⊥] only (det B = l₁l₂ sin q₂), so
-        each order is a 2 × 2 solve: φ⁽ᵏ⁾ = B⁻¹(p⁽ᵏ⁾ − rest_k).
+        Raises ValueError on an unreachable target or a singular configuration, with the
+        messages of :meth:`_ik`.
         """
-        pj = p_jet.tolist() if isinstance(p_jet, np.ndarray) else [list(r) for r in p_jet]
-        rows = len(pj)
-        if rows > 5:
-            return ik_jet_generic(self, np.asarray(pj, dtype=float), elbow)
-        q1, q2 = self._ik(pj[0][0], pj[0][1], elbow)
-        l1, l2 = self.l1, self.l2
-        c1, s1 = math.cos(q1), math.sin(q1)
-        c2, s2 = math.cos(q1 + q2), math.sin(q1 + q2)
-        # B = [[-l1 s1, -l2 s2], [l1 c1, l2 c2]] maps (φ̇₁, φ̇₂) to ṗ; J_tip = B [[1, 0], [1, 1]]
-        det = l1 * l2 * (s2 * c1 - s1 * c2)
-        if abs(det) < 1e-9:
-            raise ValueError(f"singular configuration at q = ({q1:.6g}, {q2:.6g})")
-        b11, b12, b21, b22 = l2 * c2 / det, l2 * s2 / det, -l1 * c1 / det, -l1 * s1 / det
-        out = [[q1, q2]]
-        if rows == 1:
-            return np.array(out)
-        # order 1
-        x, y = pj[1]
-        f1, f2 = b11 * x + b12 * y, b21 * x + b22 * y
-        out.append([f1, f2 - f1])
-        if rows == 2:
-            return np.array(out)
-        # order 2: rest = −Σ l φ̇² e
-        A1, A2 = l1 * f1 * f1, l2 * f2 * f2
-        x, y = pj[2][0] + (A1 * c1 + A2 * c2), pj[2][1] + (A1 * s1 + A2 * s2)
-        g1, g2 = b11 * x + b12 * y, b21 * x + b22 * y
-        out.append([g1, g2 - g1])
-        if rows == 3:
-            return np.array(out)
-        # order 3: rest = Σ l(−φ̇³ e⊥ − 3φ̇φ̈ e), e⊥ = (−sin, cos)
-        P1, P2 = -l1 * f1 * f1 * f1, -l2 * f2 * f2 * f2
-        Q1, Q2 = -3.0 * l1 * f1 * g1, -3.0 * l2 * f2 * g2
-        x = pj[3][0] - ((-P1 * s1 + Q1 * c1) + (-P2 * s2 + Q2 * c2))
-        y = pj[3][1] - ((P1 * c1 + Q1 * s1) + (P2 * c2 + Q2 * s2))
-        h1, h2 = b11 * x + b12 * y, b21 * x + b22 * y
-        out.append([h1, h2 - h1])
-        if rows == 4:
-            return np.array(out)
-        # order 4: rest = Σ l(−6φ̇²φ̈ e⊥ − (4φ̇φ⃛ + 3φ̈² − φ̇⁴) e)
-        P1, P2 = -6.0 * l1 * f1 * f1 * g1, -6.0 * l2 * f2 * f2 * g2
-        Q1 = -l1 * (4.0 * f1 * h1 + 3.0 * g1 * g1 - f1 * f1 * f1 * f1)
-        Q2 = -l2 * (4.0 * f2 * h2 + 3.0 * g2 * g2 - f2 * f2 * f2 * f2)
-        x = pj[4][0] - ((-P1 * s1 + Q1 * c1) + (-P2 * s2 + Q2 * c2))
-        y = pj[4][1] - ((P1 * c1 + Q1 * s1) + (P2 * c2 + Q2 * s2))
-        k1, k2 = b11 * x + b12 * y, b21 * x + b22 * y
-        out.append([k1, k2 - k1])
-        return np.array(out)
+        pj = p_jet if type(p_jet) is np.ndarray and p_jet.dtype == _F64 else None
+        if pj is None:
+            pj = np.asarray(p_jet, dtype=float)
+        rows = pj.shape[0]
+        if rows > 5 or pj.ndim != 2 or pj.shape[1] != 2:
+            return ik_jet_generic(self, pj, elbow)
+        if JIT_ENABLED:
+            out = np.empty((rows, 2))
+            if _ik_jet_two_link(self.l1, self.l2, float(elbow), pj, out) == _IK_OK:
+                return out
+        else:
+            rows_out = [[0.0, 0.0] for _ in range(rows)]
+            if _ik_jet_two_link(self.l1, self.l2, float(elbow), pj.tolist(), rows_out) == _IK_OK:
+                return np.array(rows_out)
+        q1, q2 = self._ik(float(pj[0, 0]), float(pj[0, 1]), elbow)  # raises if unreachable
+        raise ValueError(f"singular configuration at q = ({q1:.6g}, {q2:.6g})")
 
     def _ik(self, x: float, y: float, elbow: float) -> tuple[float, float]:
         l1, l2 = self.l1, self.l2
@@ -348,6 +315,80 @@ class TwoLinkArm(ArmModel):
 
     def ik(self, p: Array, elbow: float) -> Array:
         return np.array(self._ik(float(p[0]), float(p[1]), elbow))
+
+
+_F64 = np.dtype(np.float64)
+_IK_OK, _IK_UNREACHABLE, _IK_SINGULAR = 0, 1, 2
+
+
+@njit
+def _ik_jet_two_link(l1: float, l2: float, elbow: float, pj: Array, out: Array) -> int:
+    """Joint jet of the tip jet ``pj`` (r + 1 ≤ 5 rows) into ``out``; a status code.
+
+    With φ₁ = q₁, φ₂ = q₁ + q₂, e_i = (cos φ_i, sin φ_i) and e_i⊥ its rotation by +π/2,
+    p = l₁e₁ + l₂e₂ and, per link, the derivatives of e(φ(t)) are
+    ė = φ̇ e⊥,  ë = φ̈ e⊥ − φ̇² e,  e⃛ = (φ⃛ − φ̇³) e⊥ − 3φ̇φ̈ e,
+    e⁽⁴⁾ = (φ⁽⁴⁾ − 6φ̇²φ̈) e⊥ − (4φ̇φ⃛ + 3φ̈² − φ̇⁴) e.
+    The unknown φ⁽ᵏ⁾ enters through B = [l₁e₁⊥ | l₂e₂⊥] only (det B = l₁l₂ sin q₂), so
+    each order is a 2 × 2 solve: φ⁽ᵏ⁾ = B⁻¹(p⁽ᵏ⁾ − rest_k). Position: the elbow branch of
+    ``elbow`` (sign of q₂), as :meth:`TwoLinkArm._ik`. ``pj`` and ``out`` are (rows, 2) arrays,
+    or nested lists when interpreted (``a[i][j]`` indexing: a third of the cost of ``a[i, j]``
+    on numpy scalars).
+    """
+    rows = len(pj)
+    x, y = pj[0][0], pj[0][1]
+    c2 = (x * x + y * y - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)
+    if not -1.0 <= c2 <= 1.0:  # also refuses NaN
+        return _IK_UNREACHABLE
+    q2 = math.copysign(math.acos(c2), elbow if elbow != 0.0 else 1.0)
+    q1 = math.atan2(y, x) - math.atan2(l2 * math.sin(q2), l1 + l2 * math.cos(q2))
+    c1, s1 = math.cos(q1), math.sin(q1)
+    c2, s2 = math.cos(q1 + q2), math.sin(q1 + q2)
+    # B = [[-l1 s1, -l2 s2], [l1 c1, l2 c2]] maps (φ̇₁, φ̇₂) to ṗ; J_tip = B [[1, 0], [1, 1]]
+    det = l1 * l2 * (s2 * c1 - s1 * c2)
+    if abs(det) < 1e-9:
+        return _IK_SINGULAR
+    b11, b12, b21, b22 = l2 * c2 / det, l2 * s2 / det, -l1 * c1 / det, -l1 * s1 / det
+    out[0][0], out[0][1] = q1, q2
+    if rows == 1:
+        return _IK_OK
+    # order 1
+    x, y = pj[1][0], pj[1][1]
+    f1, f2 = b11 * x + b12 * y, b21 * x + b22 * y
+    out[1][0], out[1][1] = f1, f2 - f1
+    if rows == 2:
+        return _IK_OK
+    # order 2: rest = −Σ l φ̇² e
+    A1, A2 = l1 * f1 * f1, l2 * f2 * f2
+    x, y = pj[2][0] + (A1 * c1 + A2 * c2), pj[2][1] + (A1 * s1 + A2 * s2)
+    g1, g2 = b11 * x + b12 * y, b21 * x + b22 * y
+    out[2][0], out[2][1] = g1, g2 - g1
+    if rows == 3:
+        return _IK_OK
+    # order 3: rest = Σ l(−φ̇³ e⊥ − 3φ̇φ̈ e), e⊥ = (−sin, cos)
+    P1, P2 = -l1 * f1 * f1 * f1, -l2 * f2 * f2 * f2
+    Q1, Q2 = -3.0 * l1 * f1 * g1, -3.0 * l2 * f2 * g2
+    x = pj[3][0] - ((-P1 * s1 + Q1 * c1) + (-P2 * s2 + Q2 * c2))
+    y = pj[3][1] - ((P1 * c1 + Q1 * s1) + (P2 * c2 + Q2 * s2))
+    h1, h2 = b11 * x + b12 * y, b21 * x + b22 * y
+    out[3][0], out[3][1] = h1, h2 - h1
+    if rows == 4:
+        return _IK_OK
+    # order 4: rest = Σ l(−6φ̇²φ̈ e⊥ − (4φ̇φ⃛ + 3φ̈² − φ̇⁴) e)
+    P1, P2 = -6.0 * l1 * f1 * f1 * g1, -6.0 * l2 * f2 * f2 * g2
+    Q1 = -l1 * (4.0 * f1 * h1 + 3.0 * g1 * g1 - f1 * f1 * f1 * f1)
+    Q2 = -l2 * (4.0 * f2 * h2 + 3.0 * g2 * g2 - f2 * f2 * f2 * f2)
+    x = pj[4][0] - ((-P1 * s1 + Q1 * c1) + (-P2 * s2 + Q2 * c2))
+    y = pj[4][1] - ((P1 * c1 + Q1 * s1) + (P2 * c2 + Q2 * s2))
+    k1, k2 = b11 * x + b12 * y, b21 * x + b22 * y
+    out[4][0], out[4][1] = k1, k2 - k1
+    return _IK_OK
+
+
+def _warm_up() -> None:
+    """Compile (or load) this module's kernels (:func:`flexjoint_common.jit.warm_up`)."""
+    pj = np.array([[1.0, 0.5], [0.1, 0.2], [0.0, 0.1], [0.3, 0.0], [0.0, 0.0]])
+    _ik_jet_two_link(1.0, 1.0, 1.0, pj, np.empty((5, 2)))
 
 
 def _exp_i_taylor(phi: Array) -> Array:

@@ -156,3 +156,16 @@ def ros_domain_id(monkeypatch: pytest.MonkeyPatch) -> Iterator[int]:
 
 
 # ==== END ROS domain isolation (packaging) =======================================================
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    """Compile the numba kernels (or load them from the cache) before any test: a kernel edited
+    since ``make venv`` would otherwise be compiled inside the first node a test starts, whose
+    start-up deadlines that does not fit (flexjoint_common/jit.py)."""
+    from flexjoint_common import jit
+
+    if jit.ENABLED:
+        try:
+            jit.warm_up()
+        except Exception as exc:  # the kernel's own tests fail and say why
+            print(f"conftest: numba warm-up failed: {type(exc).__name__}: {exc}")

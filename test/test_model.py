@@ -9,6 +9,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,6 +25,7 @@ from fd import (
     relative_error,
 )
 
+from flexjoint_common import jit, model
 from flexjoint_common.config import default_config_path
 from flexjoint_common.model import TwoLinkArm, ik_jet, ik_jet_generic
 from flexjoint_sim.config import load_sim_config
@@ -204,3 +209,56 @@ def test_tip_jacobian_second_and_third_derivatives_along_motion(arm: TwoLinkArm,
 
         assert_fd_close(arm.d3jac_tip(q, dq, ddq, d3q), central_difference(dd, t, EPS_JET),
                         RTOL_JET, "J⃛_tip")
+
+
+def _random_tip_jets(n: int, seed: int) -> list[np.ndarray]:
+    rng = np.random.default_rng(seed)
+    jets = []
+    for i in range(n):
+        pj = rng.normal(size=(1 + i % 5, 2)) * 0.3
+        pj[0] = [0.2 + 0.9 * rng.random(), 0.6 * rng.random() - 0.1]  # some unreachable
+        jets.append(pj)
+    return jets
+
+
+@pytest.mark.skipif(not jit.ENABLED, reason="numba not enabled (FLEXJOINT_JIT=0 or missing)")
+def test_ik_jet_compiled_equals_interpreted(arm: TwoLinkArm) -> None:
+    """The closed-form IK jet gives the same bits compiled and interpreted (one source)."""
+    interpreted = model._ik_jet_two_link.py_func
+    for pj in _random_tip_jets(2000, RNG_SEED):
+        out = np.empty(pj.shape)
+        rows = [[0.0, 0.0] for _ in range(len(pj))]
+        status = model._ik_jet_two_link(arm.l1, arm.l2, -1.0, pj, out)
+        assert interpreted(arm.l1, arm.l2, -1.0, pj.tolist(), rows) == status
+        if status == 0:
+            assert np.array_equal(out, np.array(rows)), pj
+
+
+def test_ik_jet_fully_interpreted_process_gives_the_same_bits(arm: TwoLinkArm) -> None:
+    """FLEXJOINT_JIT=0 in a fresh interpreter: the same joint jets (and errors), bit for bit."""
+    script = (
+        "import sys, numpy as np\n"
+        "from test_model import _random_tip_jets, RNG_SEED\n"
+        "from flexjoint_common import jit\n"
+        "from flexjoint_common.config import default_config_path\n"
+        "from flexjoint_common.model import TwoLinkArm\n"
+        "from flexjoint_sim.config import load_sim_config\n"
+        "assert not jit.ENABLED\n"
+        "arm = TwoLinkArm(load_sim_config(default_config_path()).arm)\n"
+        "for pj in _random_tip_jets(300, RNG_SEED + 1):\n"
+        "    try:\n"
+        "        print(' '.join(x.hex() for x in arm.ik_jet(pj, 1.0).ravel().tolist()))\n"
+        "    except ValueError as exc:\n"
+        "        print(exc)\n"
+    )
+    env = {**os.environ, "FLEXJOINT_JIT": "0", "PYTHONPATH": str(Path(__file__).parent)}
+    out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
+                         text=True, check=True, timeout=120).stdout.splitlines()
+    expected = []
+    for pj in _random_tip_jets(300, RNG_SEED + 1):
+        try:
+            expected.append(" ".join(x.hex() for x in arm.ik_jet(pj, 1.0).ravel().tolist()))
+        except ValueError as exc:
+            expected.append(str(exc))
+    assert out == expected
+    assert sum("unreachable" in line for line in out) > 10  # both paths exercised

@@ -1,0 +1,85 @@
+"""Optional compilation of the plain-float kernels with numba (one source, two ways to run it).
+
+The kernels (:mod:`flexjoint_sim.kernel_two_link`, :mod:`flexjoint_control.kernel_two_link`, the
+closed-form jets of :mod:`flexjoint_common.model`) are written as module-level functions on floats,
+tuples and small numpy arrays, a subset of Python that numba compiles. :func:`njit` compiles such
+a function when numba is installed, and returns it unchanged otherwise: the same source runs
+interpreted (no numba, or ``FLEXJOINT_JIT=0``) and compiled, and the tests check that both give
+the same values. Compiled code is cached on disk (``cache=True``: next to the source, or in the
+user's cache directory when that is read-only), so only the first process after an install pays
+the compilation (``python -m flexjoint_common.jit`` does it ahead of time; ``make venv`` runs it).
+
+``FLEXJOINT_JIT``: ``auto`` (default: compile if numba imports), ``0`` (never), ``1`` (numba is
+required: an ImportError otherwise).
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import sys
+import time
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+__all__ = ["ENABLED", "MODE", "njit", "warm_up"]
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+MODE = os.environ.get("FLEXJOINT_JIT", "auto").strip().lower() or "auto"
+if MODE not in ("auto", "0", "1"):
+    raise ValueError(f"FLEXJOINT_JIT must be auto, 0 or 1, got {MODE!r}")
+
+
+def _load_numba() -> Any:
+    if MODE == "0":
+        return None
+    try:
+        import numba
+    except ImportError:
+        if MODE == "1":
+            raise
+        return None
+    return numba
+
+
+_numba = _load_numba()
+#: Whether :func:`njit` compiles (numba imported and not disabled).
+ENABLED: bool = _numba is not None
+
+#: Modules whose compiled functions :func:`warm_up` compiles (each has a ``_warm_up()``).
+KERNEL_MODULES = (
+    "flexjoint_common.model",
+    "flexjoint_sim.kernel_two_link",
+    "flexjoint_control.kernel_two_link",
+)
+
+
+def njit(fn: F) -> F:
+    """``numba.njit(cache=True)`` when enabled, else ``fn`` itself (``fn.py_func`` either way)."""
+    if _numba is None:
+        fn.py_func = fn  # type: ignore[attr-defined]
+        return fn
+    return _numba.njit(cache=True, nogil=True)(fn)  # type: ignore[no-any-return]
+
+
+def warm_up(modules: tuple[str, ...] = KERNEL_MODULES) -> dict[str, float]:
+    """Compile (or load from the cache) every kernel of ``modules``; seconds per module."""
+    times = {}
+    for name in modules:
+        t0 = time.perf_counter()
+        mod = importlib.import_module(name)
+        hook = getattr(mod, "_warm_up", None)
+        if hook is not None:
+            hook()
+        times[name] = time.perf_counter() - t0
+    return times
+
+
+if __name__ == "__main__":  # python -m flexjoint_common.jit: compile ahead of time
+    if not ENABLED:
+        print(f"flexjoint jit: disabled (FLEXJOINT_JIT={MODE}, numba "
+              f"{'not installed' if MODE != '0' else 'not used'}); nothing to compile")
+        sys.exit(0)
+    for mod, sec in warm_up().items():
+        print(f"flexjoint jit: {mod} ready in {sec:.2f} s")
