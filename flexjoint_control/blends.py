@@ -19,6 +19,8 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from flexjoint_common.jit import njit
+
 __all__ = ["Blend7", "Jet", "approach_blend", "as_jet", "takeoff_blend"]
 
 Jet = NDArray[np.float64]  # (r+1, d): rows p, ṗ, p̈, p⁽³⁾, p⁽⁴⁾, ...
@@ -134,6 +136,7 @@ class Blend7:
         "_inv_T",
         "_t_mid",
         "d",
+        "data",
         "end_jet",
         "start_jet",
         "t0",
@@ -165,7 +168,11 @@ class Blend7:
         self.t0, self.t1, self.d = t0, t1, d
         self._inv_T = 1.0 / T
         self._t_mid = t0 + 0.5 * T
-        for a in (j0, j1, self._A_lo, self._A_hi, self._A_left, self._A_right):
+        self.data = np.concatenate(
+            ([t0, t1, self._t_mid, self._inv_T, float(d)], self._A_lo.ravel(), self._A_hi.ravel(),
+             self._A_left.ravel(), self._A_right.ravel())
+        )  # fmt: skip
+        for a in (j0, j1, self._A_lo, self._A_hi, self._A_left, self._A_right, self.data):
             a.setflags(write=False)
         self.start_jet, self.end_jet = j0, j1
 
@@ -179,25 +186,46 @@ class Blend7:
             raise ValueError(f"Blend7.jet: order must be >= 0, got {order}")
         if not math.isfinite(t):
             raise ValueError(f"Blend7.jet: t must be finite, got {t}")
-        if t < self.t0:
-            A, s, n = self._A_left, (t - self.t0) * self._inv_T, _MATCHED
-        elif t > self.t1:
-            A, s, n = self._A_right, (t - self.t1) * self._inv_T, _MATCHED
-        elif t <= self._t_mid:
-            A, s, n = self._A_lo, (t - self.t0) * self._inv_T, _N_COEF
-        else:
-            A, s, n = self._A_hi, (self.t1 - t) * self._inv_T, _N_COEF
-        pw = [1.0] * n
-        for i in range(1, n):
-            pw[i] = pw[i - 1] * s
-        if order < _N_COEF:
-            return A[: order + 1] @ pw
-        out = np.zeros((order + 1, self.d))
-        out[:_N_COEF] = A @ pw
+        out = np.empty((order + 1, self.d))
+        blend_jet(self.data, t, out)
         return out
 
     def __repr__(self) -> str:
         return f"Blend7(t0={self.t0!r}, t1={self.t1!r}, d={self.d})"
+
+
+_HEAD = 5  # Blend7.data: t0, t1, t_mid, 1/T, d, then A_lo, A_hi (8·d·8), A_left, A_right (8·d·4)
+
+
+@njit
+def blend_jet(data: NDArray[np.float64], t: float, out: Jet) -> None:
+    """:meth:`Blend7.jet` at t into ``out`` (rows = order + 1, d columns), from :attr:`Blend7.data`.
+
+    Row k, column c is Σ_i A[k, c, i] sᶦ over the piece's tensor A (summed in order of i).
+    """
+    t0, t1, t_mid, inv_T = data[0], data[1], data[2], data[3]
+    d = out.shape[1]
+    if t < t0:
+        base, s, n = _HEAD + 2 * 64 * d, (t - t0) * inv_T, _MATCHED
+    elif t > t1:
+        base, s, n = _HEAD + 2 * 64 * d + 32 * d, (t - t1) * inv_T, _MATCHED
+    elif t <= t_mid:
+        base, s, n = _HEAD, (t - t0) * inv_T, _N_COEF
+    else:
+        base, s, n = _HEAD + 64 * d, (t1 - t) * inv_T, _N_COEF
+    rows = out.shape[0]
+    for k in range(rows):
+        for c in range(d):
+            if k >= _N_COEF:
+                out[k, c] = 0.0
+                continue
+            at = base + (k * d + c) * n
+            acc = data[at]
+            pw = 1.0
+            for i in range(1, n):
+                pw *= s
+                acc += data[at + i] * pw
+            out[k, c] = acc
 
 
 def takeoff_blend(t_d: float, eps: float, end_jet: ArrayLike, a: ArrayLike) -> Blend7:

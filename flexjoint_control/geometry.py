@@ -22,6 +22,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from flexjoint_common.constraints import HalfPlaneSet
+from flexjoint_common.jit import njit
 
 from .blends import Jet, as_jet
 
@@ -94,18 +95,30 @@ class Circle:
             raise ValueError(f"Circle.jet: order must be >= 0, got {order}")
         if not math.isfinite(t):
             raise ValueError(f"Circle.jet: t must be finite, got {t}")
-        w = self.omega
-        phi = self.phase0 + w * t
-        cx, cy = math.cos(phi), math.sin(phi)
-        rows = [[0.0, 0.0]] * (order + 1)
-        scale = self.radius
-        for k in range(order + 1):
-            rows[k] = [scale * cx, scale * cy]
-            cx, cy = -cy, cx  # rotate by +π/2 per derivative
-            scale *= w
-        rows[0][0] += self.center[0]
-        rows[0][1] += self.center[1]
-        return np.array(rows)
+        out = np.empty((order + 1, 2))
+        circle_jet(self.data, t, out)
+        return out
+
+    @property
+    def data(self) -> NDArray[np.float64]:
+        """(c_x, c_y, r, φ̇, φ₀): the circle for the compiled kernels (:func:`circle_jet`)."""
+        return np.array([self.center[0], self.center[1], self.radius, self.omega, self.phase0])
+
+
+@njit
+def circle_jet(circle: NDArray[np.float64], t: float, out: NDArray[np.float64]) -> None:
+    """:meth:`Circle.jet` into ``out`` (rows = order + 1), ``circle`` = :attr:`Circle.data`."""
+    w = circle[3]
+    phi = circle[4] + w * t
+    cx, cy = math.cos(phi), math.sin(phi)
+    scale = circle[2]
+    for k in range(out.shape[0]):
+        out[k, 0] = scale * cx
+        out[k, 1] = scale * cy
+        cx, cy = -cy, cx  # rotate by +π/2 per derivative
+        scale *= w
+    out[0, 0] += circle[0]
+    out[0, 1] += circle[1]
 
 
 class Polygon:
@@ -123,7 +136,7 @@ class Polygon:
     offsets : (m,) array [m]
     """
 
-    __slots__ = ("_P", "_n", "_o", "_shift", "m", "normals", "offsets")
+    __slots__ = ("_n", "_o", "data", "m", "normals", "offsets")
 
     def __init__(self, normals: ArrayLike, offsets: ArrayLike) -> None:
         N = np.asarray(normals, dtype=float)
@@ -150,8 +163,12 @@ class Polygon:
         # plain floats for the per-step projection (numpy scalar overhead dominates for m = 2)
         self._n = tuple((float(a), float(b)) for a, b in N)
         self._o = tuple(float(x) for x in o)
-        self._P = tuple(np.eye(2) - np.outer(ni, ni) for ni in N)  # projector on Σ_i's direction
-        self._shift = tuple(-ni * oi for ni, oi in zip(N, o, strict=True))
+        # per face: n, o, the projector I − n nᵀ on Σ_i's direction (row-major) and −n o, for
+        # the compiled projection (:func:`project_on_faces`)
+        P = [np.eye(2) - np.outer(ni, ni) for ni in N]
+        rows = [[*ni, oi, *Pi.ravel(), *(-ni * oi)] for ni, oi, Pi in zip(N, o, P, strict=True)]
+        self.data = np.array(rows, dtype=float).reshape(self.m, POLY_COLS)
+        self.data.setflags(write=False)
 
     @classmethod
     def of(
@@ -288,26 +305,55 @@ class Polygon:
         return all(a * x + b * y + c >= -tol for (a, b), c in zip(self._n, self._o, strict=True))
 
     def _project_on(self, J: Jet, faces: tuple[int, ...]) -> Jet:
-        if not faces:
-            return J.copy()
-        n, o = self._n, self._o
-        i = faces[0]
-        for j in faces[1:]:
-            det = n[i][0] * n[j][1] - n[i][1] * n[j][0]
-            if abs(det) >= _PARALLEL_TOL:  # vertex: the constant intersection point
-                out = np.zeros_like(J)
-                out[0, 0] = (-o[i] * n[j][1] + o[j] * n[i][1]) / det + 0.0  # + 0.0: no −0.0
-                out[0, 1] = (-n[i][0] * o[j] + n[j][0] * o[i]) / det + 0.0
-                return out
-        out = J @ self._P[i]  # (I − n nᵀ) p⁽ᵏ⁾, P symmetric
-        out[0] += self._shift[i]  # − n o
-        for j in faces[1:]:  # parallel: the lines must coincide
-            if abs(n[j][0] * out[0, 0] + n[j][1] * out[0, 1] + o[j]) > 1e-9:
-                raise ValueError(f"Polygon.project_on: faces {i} and {j} are parallel, disjoint")
+        out = np.empty(J.shape)
+        if project_on_faces(self.data, np.array(faces, dtype=np.int64), J, out):
+            i, j = faces[0], faces[1]
+            raise ValueError(f"Polygon.project_on: faces {i} and {j} are parallel, disjoint")
         return out
 
     def __repr__(self) -> str:
         return f"Polygon(normals={self.normals.tolist()}, offsets={self.offsets.tolist()})"
+
+
+#: Columns of :attr:`Polygon.data`: n_x, n_y, o, (I − n nᵀ) row-major, −n o.
+POLY_COLS = 9
+
+
+@njit
+def project_on_faces(
+    poly: NDArray[np.float64], faces: NDArray[np.int64], J: Jet, out: Jet
+) -> int:
+    """:meth:`Polygon.project_on` of the jet J into ``out``; 1 if two faces are parallel and
+    disjoint (``out`` undefined), else 0. ``poly`` is :attr:`Polygon.data`."""
+    rows = J.shape[0]
+    if faces.shape[0] == 0:
+        for k in range(rows):
+            out[k, 0], out[k, 1] = J[k, 0], J[k, 1]
+        return 0
+    i = faces[0]
+    nix, niy, oi = poly[i, 0], poly[i, 1], poly[i, 2]
+    for a in range(1, faces.shape[0]):
+        j = faces[a]
+        njx, njy, oj = poly[j, 0], poly[j, 1], poly[j, 2]
+        det = nix * njy - niy * njx
+        if abs(det) >= _PARALLEL_TOL:  # vertex: the constant intersection point
+            for k in range(rows):
+                out[k, 0] = out[k, 1] = 0.0
+            out[0, 0] = (-oi * njy + oj * niy) / det + 0.0  # + 0.0: no −0.0
+            out[0, 1] = (-nix * oj + njx * oi) / det + 0.0
+            return 0
+    P00, P01, P10, P11 = poly[i, 3], poly[i, 4], poly[i, 5], poly[i, 6]
+    for k in range(rows):  # (I − n nᵀ) p⁽ᵏ⁾, P symmetric
+        x, y = J[k, 0], J[k, 1]
+        out[k, 0] = x * P00 + y * P10
+        out[k, 1] = x * P01 + y * P11
+    out[0, 0] += poly[i, 7]  # − n o
+    out[0, 1] += poly[i, 8]
+    for a in range(1, faces.shape[0]):  # parallel: the lines must coincide
+        j = faces[a]
+        if abs(poly[j, 0] * out[0, 0] + poly[j, 1] * out[0, 1] + poly[j, 2]) > 1e-9:
+            return 1
+    return 0
 
 
 def project(

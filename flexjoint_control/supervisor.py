@@ -30,9 +30,11 @@ from numpy.typing import NDArray
 
 from flexjoint_common.sample import Sample
 
+from . import segments
 from .blends import Blend7, approach_blend, takeoff_blend
 from .config import ControlParams, TaskParams
 from .reference import Law, Phase, Reference
+from .segments import segment_jets
 from .task import JET_ORDER, Event, TaskPlan
 
 __all__ = ["CycleRecord", "PhaseMachine", "PhaseState"]
@@ -110,6 +112,30 @@ class _Segment:
     new: tuple[int, ...] = ()  # gaps reached by the transition
     released: tuple[int, ...] = ()  # gap leaving on take-off
     remaining: tuple[int, ...] = ()
+    #: (seg_i, seg_f, blend data) of :func:`~.segments.segment_jets`, built on first use
+    records: tuple[NDArray[np.int64], Array, Array] | None = field(default=None, init=False)
+
+    def numeric(self, plan: TaskPlan) -> tuple[NDArray[np.int64], Array, Array]:
+        """This segment as the records of :func:`~.segments.segment_jets` (cached)."""
+        rec = self.records
+        if rec is None:
+            seg_i = np.zeros(segments.SEG_I_SIZE, dtype=np.int64)
+            seg_f = np.zeros(segments.SEG_F_SIZE)
+            seg_i[segments.I_KIND] = segments.KINDS.index(self.kind)
+            seg_i[segments.I_BLEND] = self.blend is not None
+            seg_i[segments.I_NS] = len(self.S)
+            seg_i[segments.I_S:segments.I_S + len(self.S)] = self.S
+            seg_i[segments.I_NR] = len(self.released)
+            seg_i[segments.I_NREM] = len(self.remaining)
+            seg_i[segments.I_REM:segments.I_REM + len(self.remaining)] = self.remaining
+            seg_f[segments.F_BLEND_END] = self.blend_end
+            seg_f[segments.F_DEPTH] = self.depth
+            seg_f[segments.F_FRAME:segments.F_FRAME + 10] = plan.frame(self.S).data
+            blend = self.blend.data if self.blend is not None else np.zeros(0)
+            for a in (seg_i, seg_f):
+                a.setflags(write=False)
+            rec = self.records = (seg_i, seg_f, blend)
+        return rec
 
 
 @dataclass
@@ -305,33 +331,18 @@ class PhaseMachine:
 
     # -- references ------------------------------------------------------------------------------
     def _task_jets(self, t: float) -> tuple[Array, Array | None]:
-        """(p_d jet, p_d* jet or None) of the current segment, task space, (5, 2)."""
+        """(p_d jet, p_d* jet or None) of the current segment, task space, (5, 2)
+        (:func:`~.segments.segment_jets`)."""
         seg = self._seg
-        if seg.kind == "free":
-            return self.plan.nominal(t), None
-        if seg.kind == "face":
-            if seg.blend is not None and t < seg.blend_end:
-                return seg.blend.jet(t, JET_ORDER), None
-            return self.plan.projected(t, seg.S), None
-        frame = self.plan.frame(seg.S)
-        if seg.kind == "approach":
-            return frame.to_p(seg.blend.jet(t, JET_ORDER)), None
-        if seg.kind == "impact":
-            X = seg.blend.jet(t, JET_ORDER)
-            X_d = X.copy()
-            X_star = X.copy()
-            for j in range(frame.p):
-                X_d[:, j] = 0.0  # q_d on the boundary after t₀ (Section 3.3)
-                X_star[:, j] = 0.0
-                X_star[0, j] = -seg.depth  # q_d* keeps the target of (7)
-            return frame.to_p(X_d), frame.to_p(X_star)
-        if seg.kind == "takeoff":
-            X = frame.to_X(self.plan.projected(t, seg.remaining))
-            nr = len(seg.released)
-            if t < seg.blend_end:
-                X[:, :nr] = seg.blend.jet(t, JET_ORDER)
-            return frame.to_p(X), None
-        raise AssertionError(seg.kind)
+        plan = self.plan
+        seg_i, seg_f, blend = seg.numeric(plan)
+        p_jet, p_star = np.empty((JET_ORDER + 1, 2)), np.empty((JET_ORDER + 1, 2))
+        code = segment_jets(
+            plan.circle_data, plan.polygon.data, seg_i, seg_f, blend, t, p_jet, p_star
+        )
+        if code < 0:  # parallel disjoint faces: the checked projection raises, naming them
+            plan.polygon.project_on(plan.nominal(t), seg.remaining or seg.S)
+        return p_jet, (p_star if code == 1 else None)
 
     def _lambda_target(self, t: float) -> tuple[Array, Array, Array]:
         """Physical force targets λ* and their first two time derivatives.

@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from flexjoint_common.constraints import HalfPlaneSet
+from flexjoint_common.jit import njit
 from flexjoint_common.model import ArmModel, build_model, ik_jet
 from flexjoint_common.schema import ConfigError
 
@@ -58,6 +59,9 @@ class FaceFrame:
         self.S = S
         self.T, self.c = T, c
         self.T_inv = np.linalg.inv(T)
+        #: T, T⁻¹ (row-major) and c, for the compiled maps :func:`frame_to_X`, :func:`frame_to_p`
+        self.data = np.concatenate((T.ravel(), self.T_inv.ravel(), c)).astype(float)
+        self.data.setflags(write=False)
 
     @property
     def p(self) -> int:
@@ -65,14 +69,36 @@ class FaceFrame:
         return len(self.S)
 
     def to_X(self, p_jet: Array) -> Array:
-        X = p_jet @ self.T.T
-        X[0] += self.c
+        X = np.empty(p_jet.shape)
+        frame_to_X(self.data, p_jet, X)
         return X
 
     def to_p(self, X_jet: Array) -> Array:
-        Y = X_jet.copy()
-        Y[0] -= self.c
-        return Y @ self.T_inv.T
+        p = np.empty(X_jet.shape)
+        frame_to_p(self.data, X_jet, p)
+        return p
+
+
+@njit
+def frame_to_X(frame: Array, p_jet: Array, out: Array) -> None:
+    """X = T p + c row by row (c on row 0 only), ``frame`` = :attr:`FaceFrame.data`."""
+    for k in range(p_jet.shape[0]):
+        x, y = p_jet[k, 0], p_jet[k, 1]
+        out[k, 0] = frame[0] * x + frame[1] * y
+        out[k, 1] = frame[2] * x + frame[3] * y
+    out[0, 0] += frame[8]
+    out[0, 1] += frame[9]
+
+
+@njit
+def frame_to_p(frame: Array, X_jet: Array, out: Array) -> None:
+    """p = T⁻¹ (X − c) row by row (c on row 0 only); ``out`` may not be ``X_jet``."""
+    for k in range(X_jet.shape[0]):
+        x, y = X_jet[k, 0], X_jet[k, 1]
+        if k == 0:
+            x, y = x - frame[8], y - frame[9]
+        out[k, 0] = frame[4] * x + frame[5] * y
+        out[k, 1] = frame[6] * x + frame[7] * y
 
 
 @dataclass(frozen=True, slots=True)
@@ -142,6 +168,8 @@ class TaskPlan:
         c = task.circle
         self.task = task
         self.circle = Circle(tuple(c.center), c.radius, c.period, c.phase0, c.ccw)
+        self.circle_data = self.circle.data
+        self.circle_data.setflags(write=False)
         self.constraints = constraints
         self.polygon = Polygon.of(constraints)
         self.model = model

@@ -1,0 +1,63 @@
+"""One source, two ways to run it: the numba-compiled kernels give the interpreted values.
+
+flexjoint_common/jit.py compiles the plain-float kernels when numba is installed; with
+``FLEXJOINT_JIT=0`` the same functions run in CPython. A closed-loop run covers every kernel on
+every phase (plant, controller, references, phase logic); it must give the same bits both ways.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flexjoint_common import jit
+from flexjoint_common.config import default_config_path
+from flexjoint_control.runner import load_run_config, simulate
+
+#: One period of the paper's task (10 s) and the start of the next: every phase, and a
+#: transition, a constrained phase and a detachment in round 2 with the steady controller.
+DURATION = 12.0
+FIELDS = ("t", "q", "dq", "theta", "dtheta", "U", "U_cmd", "V", "gap", "dgap", "lambda_",
+          "lambda_d", "p_d", "p_nc", "phase")  # fmt: skip
+
+_SCRIPT = """
+import sys
+import numpy as np
+from flexjoint_common import jit
+from flexjoint_control.runner import load_run_config, simulate
+assert not jit.ENABLED, "FLEXJOINT_JIT=0 must disable numba"
+res = simulate(load_run_config(sys.argv[1]), float(sys.argv[2]))
+np.savez(sys.argv[3], **{k: getattr(res, k) for k in sys.argv[4:]})
+"""
+
+
+def test_jit_mode_is_validated() -> None:
+    env = {**os.environ, "FLEXJOINT_JIT": "maybe"}
+    proc = subprocess.run([sys.executable, "-c", "import flexjoint_common.jit"], env=env,
+                          capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert proc.returncode != 0
+    assert "FLEXJOINT_JIT must be auto, 0 or 1" in proc.stderr
+
+
+@pytest.mark.skipif(not jit.ENABLED, reason="numba not enabled (FLEXJOINT_JIT=0 or missing)")
+def test_closed_loop_run_is_bit_identical_compiled_and_interpreted(tmp_path: Path) -> None:
+    cfg_path = str(default_config_path())
+    out = tmp_path / "interpreted.npz"
+    env = {**os.environ, "FLEXJOINT_JIT": "0"}
+    subprocess.run([sys.executable, "-c", _SCRIPT, cfg_path, str(DURATION), str(out), *FIELDS],
+                   env=env, check=True, timeout=300)  # fmt: skip
+    compiled = simulate(load_run_config(cfg_path), DURATION)
+    assert compiled.status == "ok"
+    phases = set(compiled.phase.tolist())
+    assert len(phases) == 5, phases  # free, approach, impact, constrained, detach
+    with np.load(out) as interpreted:
+        for key in FIELDS:
+            a, b = getattr(compiled, key), interpreted[key]
+            assert a.shape == b.shape, key
+            same = (a == b) | (np.isnan(a) & np.isnan(b)) if a.dtype.kind == "f" else a == b
+            assert same.all(), f"{key}: first difference at sample {np.argwhere(~same)[0]}"
