@@ -52,6 +52,7 @@ KERNEL_MODULES = (
     "flexjoint_common.model",
     "flexjoint_sim.kernel_two_link",
     "flexjoint_control.kernel_two_link",
+    "flexjoint_control.runner",  # a short closed loop: every kernel with its run-time types
 )
 
 

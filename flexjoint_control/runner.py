@@ -226,6 +226,15 @@ def simulate(
     )
 
 
+def _warm_up() -> None:
+    """Compile (or load) every kernel with the types a run uses: one period of the default
+    task, every phase (:func:`flexjoint_common.jit.warm_up`)."""
+    from flexjoint_common.config import default_config_path
+
+    cfg = load_run_config(default_config_path())
+    simulate(cfg, cfg.plan.period * 1.2 if cfg.plan is not None else 12.0)
+
+
 def _progress(frac: float, t: float, duration: float) -> None:
     width = 30
     done = int(frac * width)

@@ -111,22 +111,3 @@ def segment_jets(
     frame_to_p(frame, X, p_out)
     return 0
 
-
-def _warm_up() -> None:
-    """Compile (or load) the kernel for every kind (:func:`flexjoint_common.jit.warm_up`)."""
-    from .blends import Blend7
-
-    circle = np.array([0.7, 0.0, 0.5, 0.6, 1.5])
-    poly = np.zeros((2, 9))
-    poly[0, :3] = (0.0, 1.0, 0.1)
-    poly[1, :3] = (-1.0, 0.0, 1.0)
-    blend = Blend7(0.0, 1.0, np.zeros((4, 2)), np.ones((4, 2))).data
-    blend1 = Blend7(0.0, 1.0, np.zeros((4, 1)), np.ones((4, 1))).data
-    seg_f = np.zeros(SEG_F_SIZE)
-    seg_f[F_FRAME:F_FRAME + 10] = (1.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0)
-    out, star = np.empty((5, 2)), np.empty((5, 2))
-    for kind in range(len(KINDS)):
-        seg_i = np.zeros(SEG_I_SIZE, dtype=np.int64)
-        seg_i[I_KIND], seg_i[I_BLEND], seg_i[I_NS], seg_i[I_NR] = kind, 1, 1, 1
-        segment_jets(circle, poly, seg_i, seg_f, blend1 if kind == TAKEOFF else blend, 0.5, out,
-                     star)  # fmt: skip

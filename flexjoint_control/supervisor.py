@@ -100,6 +100,10 @@ class PhaseState:
         }
 
 
+_NO_BLEND = np.zeros(0)
+_NO_BLEND.setflags(write=False)
+
+
 @dataclass(slots=True)
 class _Segment:
     """The desired motion of the current phase, in task space."""
@@ -131,7 +135,7 @@ class _Segment:
             seg_f[segments.F_BLEND_END] = self.blend_end
             seg_f[segments.F_DEPTH] = self.depth
             seg_f[segments.F_FRAME:segments.F_FRAME + 10] = plan.frame(self.S).data
-            blend = self.blend.data if self.blend is not None else np.zeros(0)
+            blend = self.blend.data if self.blend is not None else _NO_BLEND
             for a in (seg_i, seg_f):
                 a.setflags(write=False)
             rec = self.records = (seg_i, seg_f, blend)
