@@ -22,12 +22,14 @@ projected nominal; on detachment the released gap follows the take-off profile (
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
 
+from flexjoint_common.jit import njit
 from flexjoint_common.sample import Sample
 
 from . import segments
@@ -42,6 +44,7 @@ __all__ = ["CycleRecord", "PhaseMachine", "PhaseState"]
 Array = NDArray[np.float64]
 
 
+@njit
 def _smoothstep7(s: float) -> tuple[float, float, float]:
     """C³ step σ from 0 (s ≤ 0) to 1 (s ≥ 1), 35s⁴ − 84s⁵ + 70s⁶ − 20s⁷, with σ′ and σ″."""
     if s <= 0.0:
@@ -49,8 +52,86 @@ def _smoothstep7(s: float) -> tuple[float, float, float]:
     if s >= 1.0:
         return 1.0, 0.0, 0.0
     u = 1.0 - s
-    return (s**4 * (35.0 + s * (-84.0 + s * (70.0 - 20.0 * s))), 140.0 * (s * u) ** 3,
-            420.0 * (s * u) ** 2 * (u - s))
+    s2, su = s * s, s * u  # products, not **: the same bits compiled and interpreted
+    return (s2 * s2 * (35.0 + s * (-84.0 + s * (70.0 - 20.0 * s))), 140.0 * (su * su * su),
+            420.0 * (su * su) * (u - s))
+
+
+#: :func:`lambda_targets` modes: ν_p held, the blend after t_f, the detachment ramp (18).
+LAMBDA_STEADY, LAMBDA_BLEND, LAMBDA_RAMP = 0, 1, 2
+
+
+@njit
+def lambda_targets(
+    mode: int, active: NDArray[np.int64], nu_p: Array, t: float, t0: float, t1: float,
+    lam0: Array, removed: NDArray[np.int64], C_2: float, lam: Array, dlam: Array, ddlam: Array,
+) -> None:  # fmt: skip
+    """λ*, λ̇*, λ̈* into ``lam``, ``dlam``, ``ddlam`` (zeroed here), on the ``active`` rows.
+
+    Steady: ν_p (12). Blend: from the force ``lam0`` measured at t_f = ``t0`` to ν_p at ``t1``
+    by a C³ step. Ramp (18): the ``removed`` rows from ν_p at ``t0`` (the ramp's start) to 0 at
+    ``t1`` (t_d) by a C³ step (mean rate C₁ = ν_h / (t1 − t0)), the others at ``C_2`` (NaN: ν_p).
+    """
+    for i in range(lam.shape[0]):
+        lam[i] = dlam[i] = ddlam[i] = 0.0
+    for a in range(active.shape[0]):
+        i = active[a]
+        lam[i] = nu_p[i]
+    if mode == LAMBDA_BLEND:
+        T = t1 - t0
+        sg, dsg, ddsg = _smoothstep7((t - t0) / T)
+        for a in range(active.shape[0]):
+            i = active[a]
+            jump = nu_p[i] - lam0[i]
+            lam[i] = lam0[i] + jump * sg
+            dlam[i] = jump * dsg / T
+            ddlam[i] = jump * ddsg / (T * T)
+    elif mode == LAMBDA_RAMP:
+        T = t1 - t0
+        for a in range(active.shape[0]):
+            i = active[a]
+            is_removed = False
+            for b in range(removed.shape[0]):
+                if removed[b] == i:
+                    is_removed = True
+            if is_removed:
+                if T > 0:
+                    sg, dsg, ddsg = _smoothstep7((t - t0) / T)
+                else:
+                    sg, dsg, ddsg = 1.0, 0.0, 0.0
+                lam[i] = nu_p[i] * (1.0 - sg)
+                if T > 0:
+                    dlam[i] = -nu_p[i] * dsg / T
+                    ddlam[i] = -nu_p[i] * ddsg / (T * T)
+            elif C_2 == C_2:  # not NaN: (18), the remaining constraints keep λ = C₂
+                lam[i] = C_2
+
+
+@njit
+def impact_detected(
+    new: NDArray[np.int64], lambda_: Array, gap: Array, impact_force: float, impact_gap: float
+) -> bool:
+    """The first impact t₀ on a new constraint: λ_i > impact_force or g_i ≤ impact_gap."""
+    for a in range(new.shape[0]):
+        i = new[a]
+        if lambda_[i] > impact_force or gap[i] <= impact_gap:
+            return True
+    return False
+
+
+@njit
+def settled(
+    target: NDArray[np.int64], gap: Array, dgap: Array, lambda_: Array, settle_gap: float,
+    settle_velocity: float, impact_force: float,
+) -> bool:  # fmt: skip
+    """All of B' at rest on the boundary with a force (t_f, NOTES 9): g ≤ settle_gap,
+    |ġ| ≤ settle_velocity and λ > impact_force."""
+    for a in range(target.shape[0]):
+        i = target[a]
+        if not (gap[i] <= settle_gap and abs(dgap[i]) <= settle_velocity
+                and lambda_[i] > impact_force):
+            return False
+    return True
 
 
 @dataclass(slots=True)
@@ -102,6 +183,19 @@ class PhaseState:
 
 _NO_BLEND = np.zeros(0)
 _NO_BLEND.setflags(write=False)
+_NO_FORCE = np.zeros(0)
+_NONE = np.zeros(0, dtype=np.int64)
+
+
+def _indices(idx: tuple[int, ...]) -> NDArray[np.int64]:
+    """A constraint index set as the int64 array of the compiled predicates (cached)."""
+    a = _INDEX_ARRAYS.get(idx)
+    if a is None:
+        a = _INDEX_ARRAYS[idx] = np.array(idx, dtype=np.int64)
+    return a
+
+
+_INDEX_ARRAYS: dict[tuple[int, ...], NDArray[np.int64]] = {}
 
 
 @dataclass(slots=True)
@@ -163,6 +257,7 @@ class PhaseMachine:
     def __post_init__(self) -> None:
         self.nu_p = np.asarray(self.control.nu_p, dtype=float)
         self.C_2 = self.task.C_2
+        self.C_2_or_nan = math.nan if self.C_2 is None else float(self.C_2)
         self.names = self.plan.constraints.names
         self._steady_targets: dict[tuple[int, ...], tuple[Array, Array, Array]] = {}
 
@@ -219,21 +314,17 @@ class PhaseMachine:
             return False
         if self.phase is Phase.APPROACH:
             seg = self._seg
-            for i in seg.new:
-                if sample.lambda_[i] > det.impact_force or sample.gap[i] <= det.impact_gap:
-                    self.cycles[-1].t_0 = t
-                    self._seg = replace(seg, kind="impact")
-                    self._enter(Phase.IMPACT, t, self.active)
-                    return True
+            if impact_detected(_indices(seg.new), sample.lambda_, sample.gap,
+                               det.impact_force, det.impact_gap):  # fmt: skip
+                self.cycles[-1].t_0 = t
+                self._seg = replace(seg, kind="impact")
+                self._enter(Phase.IMPACT, t, self.active)
+                return True
             return False
         if self.phase is Phase.IMPACT:
-            target = tuple(sorted(set(self.active) | set(self._seg.new)))
-            ok = all(
-                sample.gap[i] <= det.settle_gap
-                and abs(sample.dgap[i]) <= det.settle_velocity
-                and sample.lambda_[i] > det.impact_force
-                for i in target
-            )
+            target = self.settle_target()
+            ok = settled(_indices(target), sample.gap, sample.dgap, sample.lambda_,
+                         det.settle_gap, det.settle_velocity, det.impact_force)  # fmt: skip
             if not ok:
                 self._settle_since = None
                 return False
@@ -272,6 +363,10 @@ class PhaseMachine:
                     self._enter(Phase.FREE, t, ())
                 return True
         return False
+
+    def settle_target(self) -> tuple[int, ...]:
+        """B' of the impact phase: the active set and the constraints being reached."""
+        return tuple(sorted(set(self.active) | set(self._seg.new)))
 
     def _names(self, idx: tuple[int, ...]) -> tuple[str, ...]:
         return tuple(self.names[i] for i in idx)
@@ -355,11 +450,9 @@ class PhaseMachine:
         (18), λ_h brought to 0 at t_d by a C³ ramp (mean rate C₁ = ν_h / ramp_duration) while
         the others keep C₂ (default ν_p).
         """
+        mode, t0, t1, lam0, removed = self.lambda_mode(t)
         m = len(self.names)
-        fb = self._force_blend
-        if self.phase is not Phase.DETACH and not (
-            self.phase is Phase.CONSTRAINED and fb is not None and t < fb[1]
-        ):  # steady: ν_p on the active set, read-only arrays shared between samples
+        if mode == LAMBDA_STEADY:  # ν_p on the active set, read-only arrays shared by samples
             steady = self._steady_targets.get(self.active)
             if steady is None:
                 lam, zero = np.zeros(m), np.zeros(m)
@@ -369,31 +462,21 @@ class PhaseMachine:
                 zero.setflags(write=False)
                 steady = self._steady_targets[self.active] = (lam, zero, zero)
             return steady
-        lam, dlam, ddlam = np.zeros(m), np.zeros(m), np.zeros(m)
-        for i in self.active:
-            lam[i] = self.nu_p[i]
+        lam, dlam, ddlam = np.empty(m), np.empty(m), np.empty(m)
+        lambda_targets(mode, _indices(self.active), self.nu_p, t, t0, t1, lam0, removed,
+                       self.C_2_or_nan, lam, dlam, ddlam)  # fmt: skip
+        return lam, dlam, ddlam
+
+    def lambda_mode(self, t: float) -> tuple[int, float, float, Array, NDArray[np.int64]]:
+        """The arguments of :func:`lambda_targets` at t: (mode, t0, t1, λ(t_f), removed)."""
+        fb = self._force_blend
         if self.phase is Phase.CONSTRAINED and fb is not None and t < fb[1]:
-            T = fb[1] - fb[0]
-            sg, dsg, ddsg = _smoothstep7((t - fb[0]) / T)
-            for i in self.active:
-                jump = self.nu_p[i] - fb[2][i]
-                lam[i] = fb[2][i] + jump * sg
-                dlam[i] = jump * dsg / T
-                ddlam[i] = jump * ddsg / (T * T)
+            return LAMBDA_BLEND, fb[0], fb[1], fb[2], _NONE
         if self.phase is Phase.DETACH and self.detaches:
             rec = self.detaches[-1]
             ev = self.plan.event_at(self._event)
-            T = rec.t_release - rec.t_ramp
-            for i in self.active:
-                if i in ev.removed:
-                    sg, dsg, ddsg = _smoothstep7((t - rec.t_ramp) / T) if T > 0 else (1, 0, 0)
-                    lam[i] = self.nu_p[i] * (1.0 - sg)
-                    if T > 0:
-                        dlam[i] = -self.nu_p[i] * dsg / T
-                        ddlam[i] = -self.nu_p[i] * ddsg / (T * T)
-                elif self.C_2 is not None:
-                    lam[i] = self.C_2  # (18): the remaining constraints keep λ = C₂
-        return lam, dlam, ddlam
+            return LAMBDA_RAMP, rec.t_ramp, rec.t_release, _NO_FORCE, _indices(ev.removed)
+        return LAMBDA_STEADY, 0.0, 0.0, _NO_FORCE, _NONE
 
     def reference(self, t: float) -> Reference:
         p_jet, p_star = self._task_jets(t)
