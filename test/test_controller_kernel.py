@@ -15,14 +15,23 @@ results near zero are compared on the scale of their operands.
 from __future__ import annotations
 
 import math
+import os
+import pickle
+import subprocess
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from flexjoint_common import jit
 from flexjoint_common.constraints import HalfPlaneSet
 from flexjoint_common.model import TwoLinkArm, build_model
 from flexjoint_common.sample import Sample
+from flexjoint_control import kernel_two_link
 from flexjoint_control.config import load_control_config
 from flexjoint_control.controller import Command, FlexibleController, RigidController
 from flexjoint_control.kernel_two_link import TwoLinkControlKernel
@@ -86,7 +95,56 @@ def assert_same(fast, generic, sample: Sample, ref: Reference) -> Command:
         assert np.array_equal(getattr(direct, name), x), name
     assert a.U is not a.U_r and b.U is not b.U_r
     assert type(a.V) is float and close(a.V, b.V), (a.V, b.V)
+    if jit.ENABLED:  # the compiled kernel gives the interpreted one's bits
+        twin = interpreted_twin(fast)
+        method = "rigid" if isinstance(fast, RigidController) else "flexible"
+        with interpreted():
+            c = getattr(twin, method)(sample, ref)
+        assert bits(c) == bits(direct), (bits(c), bits(direct))
     return b
+
+
+# -- compiled versus interpreted -------------------------------------------------------------------
+#: the kernel module's @njit functions
+NJIT = ("_delassus", "_solve", "_terms", "_flexible_kernel", "_rigid_kernel")
+_twins: dict[int, tuple[FlexibleController, TwoLinkControlKernel]] = {}
+
+
+@contextmanager
+def interpreted() -> Iterator[None]:
+    """The kernel module as with ``FLEXJOINT_JIT=0``, in this process: each compiled function
+    replaced by its Python original (``py_func``, so that callers reach the originals of the
+    inner ones too), lists of floats for the constants and jets."""
+    saved = {name: getattr(kernel_two_link, name) for name in (*NJIT, "ENABLED")}
+    try:
+        for name in NJIT:
+            setattr(kernel_two_link, name, saved[name].py_func)
+        kernel_two_link.ENABLED = False
+        yield
+    finally:
+        for name, value in saved.items():
+            setattr(kernel_two_link, name, value)
+
+
+def interpreted_twin(ctrl: FlexibleController) -> TwoLinkControlKernel:
+    """The kernel of ``ctrl`` built as with ``FLEXJOINT_JIT=0`` (constants in lists)."""
+    hit = _twins.get(id(ctrl))
+    if hit is None or hit[0] is not ctrl:
+        with interpreted():
+            twin = TwoLinkControlKernel(ctrl.model, ctrl.constraints, ctrl.gains)
+        assert type(twin._c) is list and type(ctrl.kernel._c) is np.ndarray
+        hit = _twins[id(ctrl)] = (ctrl, twin)
+    return hit[1]
+
+
+def bits(cmd: Command | None) -> tuple | None:
+    """A Command's floats as bytes (U, U_r, θ_d, λ_d) and hex (V): equal iff bit for bit."""
+    if cmd is None:
+        return None
+    V = cmd.V
+    assert type(V) is float
+    return (cmd.U.tobytes(), V.hex(), cmd.U_r.tobytes(), cmd.theta_d.tobytes(),
+            cmd.lambda_d.tobytes())  # fmt: skip
 
 
 def random_q(rng, model, near: str) -> np.ndarray:
@@ -345,3 +403,115 @@ def test_uncovered_inputs_fall_back_to_the_generic_path(setup):
         listy = replace(sample, q=list(sample.q), theta=list(sample.theta))
         ref = Reference(0.0, q_d, Law.FREE)
         assert kernel(listy, ref) is None
+
+
+# -- compiled versus interpreted (continued) ------------------------------------------------------
+@pytest.mark.skipif(not jit.ENABLED, reason="numba not enabled (FLEXJOINT_JIT=0 or missing)")
+def test_compiled_kernels_are_numba_and_warm_up_covers_the_run_time_types(setup):
+    """Every kernel function compiles, and :func:`kernel_two_link._warm_up` compiles the
+    signatures the controller uses: a run of every law adds none."""
+    cfg, model, constraints, plan = setup
+    kernel_two_link._warm_up()
+    for name in NJIT:
+        fn = getattr(kernel_two_link, name)
+        assert fn is not fn.py_func, name
+    tops = ("_flexible_kernel", "_rigid_kernel")  # the inner ones compile into these
+    before = {name: getattr(kernel_two_link, name).signatures for name in tops}
+    assert all(before.values()), before
+    rng = np.random.default_rng(SEED + 5)
+    for cls in CONTROLLERS:
+        ctrl = cls(model, constraints, cfg.control)
+        for k, (law, S) in enumerate(CASES):
+            sample = random_sample(rng, model, constraints, NEAR[k % 4])
+            assert ctrl.compute(sample, make_ref(rng, plan, sample, law, S, constraints.m))
+    after = {name: getattr(kernel_two_link, name).signatures for name in tops}
+    assert after == before
+
+
+@pytest.mark.skipif(not jit.ENABLED, reason="numba not enabled (FLEXJOINT_JIT=0 or missing)")
+def test_unsupported_flag_compiled_as_interpreted(setup):
+    """A repeated regulated constraint (singular Delassus matrix: the kernel's ok flag), out of
+    range or more than two: ``None`` both ways; a NaN state: NaN where the interpreted kernel
+    has NaN (NaN payloads may differ), the same bits elsewhere."""
+    cfg, model, constraints, _ = setup
+    rng = np.random.default_rng(SEED + 6)
+    for cls in CONTROLLERS:
+        fast = cls(model, constraints, cfg.control)
+        twin = interpreted_twin(fast)
+        name = "rigid" if cls is RigidController else "flexible"
+        sample = random_sample(rng, model, constraints, "corner")
+        q_d = random_jet(rng, sample.q)
+        for S in ((0, 0), (1, -1), (0, 2), (-3,), (0, 1, 0)):
+            ref = Reference(0.0, q_d, Law.CONSTRAINED, None, S, np.full(2, 10.0))
+            with interpreted():
+                assert getattr(twin, name)(sample, ref) is None, S
+            assert getattr(fast.kernel, name)(sample, ref) is None, S
+        nan = replace(sample, dq=np.array([math.nan, 0.0]))
+        for law, S in CASES:
+            ref = Reference(0.0, q_d, law, None, S, np.full(2, 10.0))
+            with interpreted():
+                a = getattr(twin, name)(nan, ref)
+            b = getattr(fast.kernel, name)(nan, ref)
+            for field in ("U", "V", "U_r", "theta_d", "lambda_d"):
+                x, y = np.atleast_1d(getattr(a, field)), np.atleast_1d(getattr(b, field))
+                assert np.array_equal(np.isnan(x), np.isnan(y)), (law, S, field)
+                assert x[~np.isnan(x)].tobytes() == y[~np.isnan(y)].tobytes(), (law, S, field)
+
+
+_INTERPRETED_SCRIPT = """
+import pickle, sys
+import numpy as np
+from flexjoint_common import jit
+from flexjoint_common.constraints import HalfPlaneSet
+from flexjoint_common.model import build_model
+from flexjoint_control.config import load_control_config
+from flexjoint_control.controller import FlexibleController, RigidController
+assert not jit.ENABLED, "FLEXJOINT_JIT=0 must disable numba"
+cfg = load_control_config(sys.argv[1])
+model, constraints = build_model(cfg.arm), HalfPlaneSet.from_params(cfg.constraints)
+kernels = {name: cls(model, constraints, cfg.control).kernel
+           for name, cls in (("flexible", FlexibleController), ("rigid", RigidController))}
+with open(sys.argv[2], "rb") as f:
+    cases = pickle.load(f)
+out = []
+for name, sample, ref in cases:
+    cmd = getattr(kernels[name], name)(sample, ref)
+    out.append(None if cmd is None else
+               (cmd.U, cmd.V.hex(), cmd.U_r, cmd.theta_d, cmd.lambda_d, type(cmd.V).__name__))
+with open(sys.argv[3], "wb") as f:
+    pickle.dump(out, f)
+"""
+
+
+@pytest.mark.skipif(not jit.ENABLED, reason="numba not enabled (FLEXJOINT_JIT=0 or missing)")
+def test_compiled_equals_a_fully_interpreted_process(setup, tmp_path: Path):
+    """Every law, flexible and rigid, and unsupported inputs: the kernels of a process with
+    ``FLEXJOINT_JIT=0`` (numba never imported) give this process's compiled bits."""
+    cfg, model, constraints, plan = setup
+    rng = np.random.default_rng(SEED + 7)
+    cases = []
+    for name in ("flexible", "rigid"):
+        for law, S in (*CASES, (Law.CONSTRAINED, (0, 0))):
+            for k in range(12):
+                sample = random_sample(rng, model, constraints, NEAR[k % 4], still=k == 0)
+                cases.append((name, sample, make_ref(rng, plan, sample, law, S, constraints.m)))
+    (tmp_path / "cases.pkl").write_bytes(pickle.dumps(cases))
+    env = {**os.environ, "FLEXJOINT_JIT": "0"}
+    subprocess.run(
+        [sys.executable, "-c", _INTERPRETED_SCRIPT, str(Path(CONFIG).resolve()),
+         str(tmp_path / "cases.pkl"), str(tmp_path / "out.pkl")],
+        env=env, check=True, timeout=120,
+    )  # fmt: skip
+    theirs = pickle.loads((tmp_path / "out.pkl").read_bytes())
+    kernels = {"flexible": FlexibleController(model, constraints, cfg.control).kernel,
+               "rigid": RigidController(model, constraints, cfg.control).kernel}  # fmt: skip
+    assert len(theirs) == len(cases)
+    for (name, sample, ref), other in zip(cases, theirs, strict=True):
+        mine = bits(getattr(kernels[name], name)(sample, ref))
+        if other is None:
+            assert mine is None and ref.force_set == (0, 0), (name, ref.law, ref.force_set)
+            continue
+        U, V, U_r, theta_d, lambda_d, v_type = other
+        assert v_type == "float"
+        theirs_bits = (U.tobytes(), V, U_r.tobytes(), theta_d.tobytes(), lambda_d.tobytes())
+        assert mine == theirs_bits, (name, ref.law, ref.force_set)
