@@ -40,7 +40,25 @@ def _load_numba() -> Any:
         if MODE == "1":
             raise
         return None
+    _skip_blas_probe()
     return numba
+
+
+def _skip_blas_probe() -> None:
+    """numba probes for scipy's BLAS when its array library loads (the first compilation or
+    cache load): ``import scipy.linalg.cython_blas``, 0.2 s of a process's start-up. The kernels
+    use no BLAS (2 × 2 algebra written out), so the probe is answered "absent" for this process
+    (numba's ``np.dot`` & co. then stay unavailable in compiled code; scipy itself is not
+    affected). Skipped when scipy.linalg is already loaded (the probe is then free)."""
+    if "scipy.linalg" in sys.modules or "numba.np.arraymath" in sys.modules:
+        return
+    key = "scipy.linalg.cython_blas"
+    sys.modules[key] = None  # type: ignore[assignment]  # import -> ImportError
+    try:
+        import numba.np.arraymath  # noqa: F401  # runs the probe
+    finally:
+        if sys.modules.get(key, 0) is None:
+            del sys.modules[key]
 
 
 _numba = _load_numba()
