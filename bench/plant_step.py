@@ -1,4 +1,5 @@
-"""Step cost of the plant: µs per ``Plant.step`` (median of repeats), generic vs fast path.
+"""Step cost of the plant: µs per ``Plant.step`` (median of repeats), generic vs fast path, the
+fast path both compiled (numba) and interpreted.
 
 Cases: free motion (no active constraint), contact on both constraints (the tip pressed
 into the corner (0.7, 0) at static equilibrium, so both constraints enter every step's LCP), and
@@ -9,17 +10,28 @@ Also prints the kernel alone (plain floats, no array wrapping) to show where the
 the cost of ``Plant.sample`` (the contract outputs the simulator publishes after every step).
 Times are the thread's CPU time, so that other processes on a shared machine inflate them less.
 
+The fast path is one source (:mod:`flexjoint_sim.kernel_two_link`, :mod:`flexjoint_common.jit`):
+this process times it compiled, then runs itself again with ``FLEXJOINT_JIT=0`` (``--child``)
+for the interpreted figures; the first ``Plant.step`` and ``Plant.sample`` of each process are
+timed apart (numba compiles there, or loads the compiled code from its cache). Without numba
+(or with ``FLEXJOINT_JIT=0``) only the interpreted figures are printed.
+
 Usage: ``.venv/bin/python bench/plant_step.py [--steps N] [--repeats R]``
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import statistics
+import subprocess
+import sys
 import time
 
 import numpy as np
 
+from flexjoint_common import jit
 from flexjoint_common.config import default_config_path
 from flexjoint_sim.config import load_sim_config
 from flexjoint_sim.plant import Plant
@@ -112,36 +124,105 @@ def time_sample(plant: Plant, state: PlantState, U: np.ndarray, repeats: int, n:
     return statistics.median(per)
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=int, default=2000)
-    parser.add_argument("--repeats", type=int, default=7)
-    args = parser.parse_args()
+def first_calls(fast: Plant) -> dict[str, float | str]:
+    """Seconds of this process's first ``Plant.step`` and ``Plant.sample`` (numba compiles the
+    kernel there, or loads it from its cache), and which of the two it did."""
+    from flexjoint_sim import kernel_two_link
+
+    state, U = corner_equilibrium(fast)
+    t0 = time.perf_counter()
+    result = fast.step(state, U)
+    t1 = time.perf_counter()
+    fast.sample(result.state, result)
+    t2 = time.perf_counter()
+    how = "interpreted"
+    if jit.ENABLED:
+        stats = kernel_two_link._step.stats
+        how = "compiled" if stats.cache_misses else "cache load" if stats.cache_hits else "?"
+    return {"step": t1 - t0, "sample": t2 - t1, "how": how}
+
+
+def measure(steps: int, repeats: int, generic_too: bool) -> dict[str, object]:
+    """This process's figures [µs]: per case (plant, kernel only, and the generic path if
+    ``generic_too``), ``sample()``, and the first calls [s]."""
     cfg = load_sim_config(default_config_path())
-    generic = Plant.from_config(cfg, fast=False)
     fast = Plant.from_config(cfg)
-    print(
-        f"plant step cost, median of {args.repeats} x {args.steps} steps [µs/step, thread CPU time]"
-    )
-    print(f"{'case':<26}{'generic':>10}{'fast':>10}{'ratio':>8}{'kernel only':>13}")
+    out: dict[str, object] = {"jit": jit.ENABLED, "first": first_calls(fast)}
+    generic = Plant.from_config(cfg, fast=False) if generic_too else None
+    few = max(steps // 10, 50)
     cases = (("free motion", free_motion), ("contact, both constraints", corner_equilibrium))
     for name, make in cases:
         state, U = make(fast)
         expect = 0 if make is free_motion else fast.m
         if int(fast.step(state, U).active.sum()) != expect:
             raise SystemExit(f"{name}: expected {expect} active constraints")
-        tg = time_plant(generic, state, U, max(args.steps // 10, 50), args.repeats)
-        tf = time_plant(fast, state, U, args.steps, args.repeats)
-        tk = time_kernel(fast, state, U, args.steps, args.repeats)
-        print(f"{name:<26}{tg:>10.1f}{tf:>10.2f}{tg / tf:>8.1f}{tk:>13.2f}")
-    state, torques = sliding_on_wall(fast, args.steps)
-    tg = time_plant(generic, state, torques, max(args.steps // 10, 50), args.repeats)
-    tf = time_plant(fast, state, torques, args.steps, args.repeats)
-    print(f"{'sliding on the wall':<26}{tg:>10.1f}{tf:>10.2f}{tg / tf:>8.1f}")
+        out[name] = {
+            "plant": time_plant(fast, state, U, steps, repeats),
+            "kernel": time_kernel(fast, state, U, steps, repeats),
+            "generic": time_plant(generic, state, U, few, repeats) if generic else None,
+        }
+    state, torques = sliding_on_wall(fast, steps)
+    out["sliding on the wall"] = {
+        "plant": time_plant(fast, state, torques, steps, repeats),
+        "kernel": None,
+        "generic": time_plant(generic, state, torques, few, repeats) if generic else None,
+    }
     state, U = corner_equilibrium(fast)
-    sg = time_sample(generic, state, U, args.repeats, max(args.steps // 4, 50))
-    sf = time_sample(fast, state, U, args.repeats, args.steps)
-    print(f"{'sample() (contact)':<26}{sg:>10.1f}{sf:>10.2f}{sg / sf:>8.1f}")
+    few = max(steps // 4, 50)
+    out["sample() (contact)"] = {
+        "plant": time_sample(fast, state, U, repeats, steps),
+        "kernel": None,
+        "generic": time_sample(generic, state, U, repeats, few) if generic else None,
+    }
+    return out
+
+
+def interpreted(steps: int, repeats: int) -> dict[str, object]:
+    """:func:`measure` in a ``FLEXJOINT_JIT=0`` run of this script."""
+    env = {**os.environ, "FLEXJOINT_JIT": "0"}
+    cmd = [sys.executable, __file__, "--child", "--steps", str(steps), "--repeats", str(repeats)]
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
+    if proc.returncode != 0:
+        raise SystemExit(f"interpreted run failed:\n{proc.stderr}")
+    return json.loads(proc.stdout)  # type: ignore[no-any-return]
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=2000)
+    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--child", action="store_true", help="(internal) print figures as JSON")
+    args = parser.parse_args()
+    if args.child:
+        print(json.dumps(measure(args.steps, args.repeats, generic_too=False)))
+        return 0
+    here = measure(args.steps, args.repeats, generic_too=True)
+    comp = here if jit.ENABLED else None
+    interp = interpreted(args.steps, args.repeats) if jit.ENABLED else here
+
+    def f(x: object, width: int = 10, digits: int = 2) -> str:
+        return f"{x:>{width}.{digits}f}" if isinstance(x, float) else f"{'-':>{width}}"
+
+    print(
+        f"plant step cost, median of {args.repeats} x {args.steps} steps [µs/step, thread CPU time]"
+        f"; fast path interpreted (FLEXJOINT_JIT=0) and compiled (numba)"
+        + ("" if comp else f": numba not in use (FLEXJOINT_JIT={jit.MODE})")
+    )
+    print(f"{'case':<26}{'generic':>10}{'interp.':>10}{'compiled':>10}{'ratio':>8}"
+          f"{'kernel only: interp.':>22}{'compiled':>10}")  # fmt: skip
+    for name in ("free motion", "contact, both constraints", "sliding on the wall",
+                 "sample() (contact)"):  # fmt: skip
+        g = here[name]["generic"]  # type: ignore[index]
+        i = interp[name]  # type: ignore[index]
+        c = comp[name] if comp else {"plant": None, "kernel": None}  # type: ignore[index]
+        ratio = i["plant"] / c["plant"] if c["plant"] else None
+        print(f"{name:<26}{f(g, digits=1)}{f(i['plant'])}{f(c['plant'])}{f(ratio, 8)}"
+              f"{f(i['kernel'], 22)}{f(c['kernel'])}")  # fmt: skip
+    for label, run in (("interpreted", interp), ("compiled", comp)):
+        if run:
+            first = run["first"]  # type: ignore[index]
+            print(f"first call, {label:<12} Plant.step {first['step'] * 1e3:8.2f} ms, "
+                  f"Plant.sample {first['sample'] * 1e3:8.2f} ms  ({first['how']})")  # fmt: skip
     return 0
 
 

@@ -274,7 +274,7 @@ class Plant:
                 q1, q2 = state.q.tolist()
                 v1, v2 = state.dq.tolist()
                 t1, t2 = state.theta.tolist()
-                lam = lambda_.tolist() if lambda_ is not self._zero_m else None
+                lam = lambda_ if lambda_ is not self._zero_m else None
             except (AttributeError, TypeError, ValueError):
                 pass  # not arrays of the right size: the generic path says what is wrong
             else:
