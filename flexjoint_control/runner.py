@@ -18,16 +18,19 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from flexjoint_common import jit
 from flexjoint_common.constraints import HalfPlaneSet
 from flexjoint_common.model import build_model
 from flexjoint_common.sample import Sample
 from flexjoint_sim.config import SimConfig, load_sim_config
 from flexjoint_sim.plant import Plant
+from flexjoint_sim.state import PlantState
 
+from . import compiled_loop
 from .config import ControlConfig, load_control_config
-from .controller import LAWS
+from .controller import LAWS, FlexibleController, RigidController
 from .reference import Phase
-from .supervisor import CycleRecord, DetachRecord, PhaseMachine, PhaseState
+from .supervisor import LAMBDA_BLEND, CycleRecord, DetachRecord, PhaseMachine, PhaseState
 from .task import TaskPlan
 
 __all__ = ["RunConfig", "RunResult", "build_loop", "load_run_config", "simulate", "trace"]
@@ -98,6 +101,7 @@ class Loop:
         self.plan = plan
         self.machine = PhaseMachine(self.plan, cc.task, cc.control)
         self.limit_f = tuple(float(x) for x in cc.arm.torque_limit)
+        self.limit = np.array(self.limit_f)
         self.state = self.plant.initial_state(cfg.sim.arm.initial)
         self.sample: Sample = self.plant.sample(self.state)
         self.saturated = 0
@@ -118,6 +122,101 @@ class Loop:
         self.state = result.state
         self.sample = self.plant.sample(self.state, result)
         return result
+
+
+    # -- the compiled loop (compiled_loop.run_samples) ------------------------------------------
+    def compiled_supported(self) -> bool:
+        """Whether :func:`.compiled_loop.run_samples` can run this loop's samples."""
+        plant, ctrl = self.plant, self.controller
+        return (
+            jit.ENABLED
+            and plant.kernel is not None
+            and plant.model.n == 2
+            and getattr(ctrl, "kernel", None) is not None
+            and ctrl.kernel.gains is ctrl.gains
+            and type(ctrl) in (FlexibleController, RigidController)
+        )
+
+    def phase_arguments(self) -> tuple | None:
+        """The phase machine's current segment, law, force targets and guards as the
+        arguments of :func:`.compiled_loop.run_samples`; None if the next sample needs the
+        interpreted machine (a settle dwell running, a release being checked)."""
+        mc = self.machine
+        plan, det, phase = self.plan, mc.task.detection, mc.phase
+        inf, none = math.inf, _NO_INDICES
+        t_guard, new, settle = inf, none, none
+        if phase in (Phase.FREE, Phase.CONSTRAINED):
+            ev = plan.event_at(mc._event)
+            if ev.increase and ev.tau_0 is not None:
+                t_guard = ev.tau_0
+            elif not ev.increase and ev.t_ramp is not None:
+                t_guard = ev.t_ramp
+        elif phase is Phase.APPROACH:
+            new = _index_array(mc._seg.new)
+        elif phase is Phase.IMPACT:
+            if mc._settle_since is not None:
+                return None
+            settle = _index_array(mc.settle_target())
+        elif phase is Phase.DETACH:
+            if mc._seg.kind == "takeoff":
+                t_guard = mc._seg.blend_end
+            else:
+                t_guard = plan.event_at(mc._event).t
+        lam_mode, lam_t0, lam_t1, lam0, removed = mc.lambda_mode(self.sample.t)
+        if lam_mode == LAMBDA_BLEND:
+            t_guard = min(t_guard, lam_t1)  # the blend ends: ν_p held from then (steady)
+        if phase is Phase.FREE:
+            law = "free"
+        elif phase is Phase.IMPACT:
+            law = "transition"
+        else:
+            law = "constrained"
+        force_set = _index_array(mc.active) if law == "constrained" else none
+        if force_set.shape[0] > 2:
+            return None
+        seg_i, seg_f, blend = mc._seg.numeric(plan)
+        ctrl_k = self.controller.kernel
+        plant_k = self.plant.kernel
+        return (
+            plant_k._C, plant_k._P, self.held(), self.limit,
+            ctrl_k._c, ctrl_k._planes, type(self.controller) is RigidController,
+            compiled_loop.LAWS[law], force_set,
+            plan.circle_data, plan.polygon.data, seg_i, seg_f, blend,
+            plan.model.l1, plan.model.l2, float(plan.elbow),
+            lam_mode, _index_array(mc.active), mc.nu_p, lam_t0, lam_t1, lam0, removed,
+            mc.C_2_or_nan,
+            t_guard, new, settle, det.impact_force, det.impact_gap, det.settle_gap,
+            det.settle_velocity, PHASES.index(phase.value),
+        )  # fmt: skip
+
+    def held(self) -> int:
+        """The plant state's contact memory as the kernel's bit mask."""
+        c = self.state.contact
+        return 0 if c is None else sum(1 << i for i, b in enumerate(c.tolist()) if b)
+
+    def resync(self, k: int, rows: dict[str, Any], held: int) -> None:
+        """State and sample k from row k of the run's arrays (after compiled samples)."""
+        m = self.plant.constraints.m
+        t = float(rows["t"][k])
+        contact = np.array([(held >> i) & 1 == 1 for i in range(m)], dtype=bool)
+        contact.setflags(write=False)
+
+        def row(key: str) -> Array:
+            a = rows[key][k].copy()
+            a.setflags(write=False)
+            return a
+
+        q, dq, theta, dtheta = row("q"), row("dq"), row("theta"), row("dtheta")
+        self.state = PlantState(t, q, dq, theta, dtheta, contact)
+        self.sample = Sample(t, q, dq, row("tau"), theta, dtheta, row("U"), row("gap"),
+                             row("dgap"), row("lambda_"), row("wrench"))  # fmt: skip
+
+
+_NO_INDICES = np.zeros(0, dtype=np.int64)
+
+
+def _index_array(idx: tuple[int, ...]) -> NDArray[np.int64]:
+    return np.array(idx, dtype=np.int64) if idx else _NO_INDICES
 
 
 def build_loop(cfg: RunConfig, law: str | None = None) -> Loop:
@@ -147,12 +246,18 @@ def simulate(
     law: str | None = None,
     progress: bool = False,
     sink: Any = None,
+    compiled: bool | None = None,
 ) -> RunResult:
     """Run plant + controller + phase logic for ``duration`` seconds (lockstep semantics).
 
     ``sink`` (optional), e.g. a bag recorder, is bound to the per-sample arrays
     (``sink.bind(rows)``) and told ``sink.write_step(k, stamp_ns, phase_state, changed)`` once
     row k is complete.
+
+    ``compiled`` (default: when numba is enabled and the kernels cover the model): the samples
+    on which the phase machine changes nothing run in :func:`.compiled_loop.run_samples`, the
+    others in the interpreted body below; both evaluate the same functions, so the values are
+    those of ``compiled=False`` bit for bit (test/test_jit.py).
     """
     loop = Loop(cfg, law)
     h = cfg.sim.integrator.h
@@ -178,18 +283,49 @@ def simulate(
     lam_a, lamd_a, pd_a, pnc_a = rec["lambda_"], rec["lambda_d"], rec["p_d"], rec["p_nc"]
     machine = loop.machine
     phase_index = {p: i for i, p in enumerate(PHASES)}
-    for k in range(n + 1):
-        s = loop.sample
-        ref, cmd = loop.command(s)
+    rows = {**rec, "t": t_arr, "V": V, "phase": phase, "stamp": stamp_a, "tau": tau_a,
+            "wrench": wrench_a}  # fmt: skip
+    fast = loop.compiled_supported() if compiled is None else compiled
+    if fast and not loop.compiled_supported():
+        raise ValueError("simulate(compiled=True): numba is not enabled or no kernel covers "
+                         "this model")
+    h_ns = loop.plant.h_ns
+    k = 0
+    while k <= n:
+        s = loop.sample  # sample k's states: row k (the command part follows)
         t_arr[k] = s.t
         q_a[k], dq_a[k], th_a[k], dth_a[k] = s.q, s.dq, s.theta, s.dtheta
-        U_a[k], Uc_a[k], gap_a[k], dgap_a[k] = s.U, cmd.U, s.gap, s.dgap
-        lam_a[k], lamd_a[k], pd_a[k], pnc_a[k] = s.lambda_, cmd.lambda_d, ref.p_d, ref.p_nc
+        U_a[k], gap_a[k], dgap_a[k], lam_a[k] = s.U, s.gap, s.dgap, s.lambda_
+        stamp_a[k], tau_a[k], wrench_a[k] = s.stamp_ns, s.tau_spring, s.wrench
+        if fast and k > 0 and (args := loop.phase_arguments()) is not None:
+            k_stop, reason, held, sat = compiled_loop.run_samples(
+                k, n, h_ns, loop.plant._inv_h, *args, t_arr, q_a, dq_a, th_a, dth_a, U_a, Uc_a,
+                V, gap_a, dgap_a, lam_a, lamd_a, pd_a, pnc_a, phase, stamp_a, tau_a, wrench_a,
+            )  # fmt: skip
+            loop.saturated += sat
+            done = reason in (compiled_loop.DONE, compiled_loop.NON_FINITE)
+            if sink is not None:
+                sink.saturated = loop.saturated
+                for j in range(k, k_stop + 1 if done else k_stop):
+                    sink.write_step(j, int(stamp_a[j]), None, False)
+            if k_stop > k:
+                loop.resync(k_stop, rows, held)
+                k = k_stop
+                s = loop.sample
+            if reason == compiled_loop.NON_FINITE:
+                status, message = "error", f"non-finite command at t = {s.t:.4f} s"
+                break
+            if done:
+                break
+            if progress and time.perf_counter() - last_report > 0.5:
+                last_report = time.perf_counter()
+                _progress(k / n, s.t, duration)
+        ref, cmd = loop.command(s)
+        Uc_a[k], lamd_a[k], pd_a[k], pnc_a[k] = cmd.U, cmd.lambda_d, ref.p_d, ref.p_nc
         V[k] = cmd.V
         phase[k] = phase_index[machine.phase.value]
         changed = len(machine.transitions) != n_trans
         if sink is not None:
-            stamp_a[k], tau_a[k], wrench_a[k] = s.stamp_ns, s.tau_spring, s.wrench
             sink.saturated = loop.saturated  # the arm's commands_saturated, for diagnostics
             sink.write_step(k, s.stamp_ns, machine.state(s.t) if changed or k == 0 else None,
                             changed)
@@ -200,6 +336,7 @@ def simulate(
         if k == n:
             break
         loop.advance(cmd.U)
+        k += 1
         if progress and time.perf_counter() - last_report > 0.5:
             last_report = time.perf_counter()
             _progress(k / n, s.t, duration)

@@ -40,7 +40,8 @@ ROS_PACKAGES = (
     "builtin_interfaces",
 )
 # flexjoint_control modules allowed to import flexjoint_sim (paths relative to the repo root)
-SIM_WIRING = {"flexjoint_control/runner.py", "flexjoint_control/simulate.py"}
+SIM_WIRING = {"flexjoint_control/runner.py", "flexjoint_control/simulate.py",
+              "flexjoint_control/compiled_loop.py"}
 
 
 # ---- discovery (no import) ----------------------------------------------------------------------

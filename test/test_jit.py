@@ -61,3 +61,22 @@ def test_closed_loop_run_is_bit_identical_compiled_and_interpreted(tmp_path: Pat
             assert a.shape == b.shape, key
             same = (a == b) | (np.isnan(a) & np.isnan(b)) if a.dtype.kind == "f" else a == b
             assert same.all(), f"{key}: first difference at sample {np.argwhere(~same)[0]}"
+
+
+@pytest.mark.skipif(not jit.ENABLED, reason="numba not enabled (FLEXJOINT_JIT=0 or missing)")
+@pytest.mark.parametrize("law", ["flexible", "rigid"])
+def test_compiled_loop_gives_the_interpreted_loop_bit_for_bit(law: str) -> None:
+    """simulate's compiled samples (compiled_loop.run_samples) against its interpreted body,
+    over a period with every phase: the same rows, events and counters."""
+    cfg = load_run_config(default_config_path())
+    fast = simulate(cfg, DURATION, law=law, compiled=True)
+    slow = simulate(cfg, DURATION, law=law, compiled=False)
+    assert fast.status == slow.status == "ok"
+    for key in (*FIELDS, "tip"):
+        a, b = getattr(fast, key), getattr(slow, key)
+        assert np.array_equal(a, b), f"{law}: {key} differs"
+    assert fast.counters == slow.counters
+    assert fast.transitions == slow.transitions
+    assert [(c.t_0, c.t_f, c.V_tau_0) for c in fast.cycles] == [
+        (c.t_0, c.t_f, c.V_tau_0) for c in slow.cycles
+    ]
