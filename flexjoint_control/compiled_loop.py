@@ -32,6 +32,7 @@ from flexjoint_sim.kernel_two_link import (
 
 from .geometry import circle_jet
 from .kernel_two_link import _CONSTRAINED, _FREE, _TRANSITION, _flexible_kernel, _rigid_kernel
+from .reference import Law
 from .segments import segment_jets
 from .supervisor import impact_detected, lambda_targets, settled
 
@@ -43,7 +44,7 @@ IntArray = NDArray[np.int64]
 #: Why :func:`run_samples` returned at sample k.
 DONE, GUARD, PYTHON, NON_FINITE = range(4)
 REASONS = ("done", "guard", "python", "non_finite")
-LAWS = {"free": _FREE, "constrained": _CONSTRAINED, "transition": _TRANSITION}
+LAW_CODES = {Law.FREE: _FREE, Law.CONSTRAINED: _CONSTRAINED, Law.TRANSITION: _TRANSITION}
 JET_ROWS = 5  # (q, q̇, q̈, q⁽³⁾, q⁽⁴⁾): JET_ORDER + 1 of .task
 
 

@@ -580,6 +580,9 @@ class TwoLinkControlKernel:
         # compiled: float64 arrays; interpreted: lists of floats (numpy scalars are slow)
         self._c = consts if ENABLED else consts.tolist()
         self._planes = planes if ENABLED else planes.tolist()
+        #: (constants, plane normals) as ``_flexible_kernel`` / ``_rigid_kernel`` take them
+        #: (flexjoint_control.compiled_loop)
+        self.compiled_arguments = (self._c, self._planes)
         self._n_out = _N_OUT + self.m
         self._command, self._setters = _command_setters()
         self._new = object.__new__

@@ -30,7 +30,7 @@ from . import compiled_loop
 from .config import ControlConfig, load_control_config
 from .controller import LAWS, FlexibleController, RigidController
 from .reference import Phase
-from .supervisor import LAMBDA_BLEND, CycleRecord, DetachRecord, PhaseMachine, PhaseState
+from .supervisor import CycleRecord, DetachRecord, PhaseMachine, PhaseState
 from .task import TaskPlan
 
 __all__ = ["RunConfig", "RunResult", "build_loop", "load_run_config", "simulate", "trace"]
@@ -138,55 +138,18 @@ class Loop:
         )
 
     def phase_arguments(self) -> tuple | None:
-        """The phase machine's current segment, law, force targets and guards as the
-        arguments of :func:`.compiled_loop.run_samples`; None if the next sample needs the
-        interpreted machine (a settle dwell running, a release being checked)."""
-        mc = self.machine
-        plan, det, phase = self.plan, mc.task.detection, mc.phase
-        inf, none = math.inf, _NO_INDICES
-        t_guard, new, settle = inf, none, none
-        if phase in (Phase.FREE, Phase.CONSTRAINED):
-            ev = plan.event_at(mc._event)
-            if ev.increase and ev.tau_0 is not None:
-                t_guard = ev.tau_0
-            elif not ev.increase and ev.t_ramp is not None:
-                t_guard = ev.t_ramp
-        elif phase is Phase.APPROACH:
-            new = _index_array(mc._seg.new)
-        elif phase is Phase.IMPACT:
-            if mc._settle_since is not None:
-                return None
-            settle = _index_array(mc.settle_target())
-        elif phase is Phase.DETACH:
-            if mc._seg.kind == "takeoff":
-                t_guard = mc._seg.blend_end
-            else:
-                t_guard = plan.event_at(mc._event).t
-        lam_mode, lam_t0, lam_t1, lam0, removed = mc.lambda_mode(self.sample.t)
-        if lam_mode == LAMBDA_BLEND:
-            t_guard = min(t_guard, lam_t1)  # the blend ends: ν_p held from then (steady)
-        if phase is Phase.FREE:
-            law = "free"
-        elif phase is Phase.IMPACT:
-            law = "transition"
-        else:
-            law = "constrained"
-        force_set = _index_array(mc.active) if law == "constrained" else none
-        if force_set.shape[0] > 2:
+        """The arguments of :func:`.compiled_loop.run_samples` for the samples from the current
+        one on (but the run's arrays); None if the next sample needs the interpreted machine."""
+        num = self.machine.numeric(self.sample.t)
+        if num is None or num.force_set.shape[0] > 2:
             return None
-        seg_i, seg_f, blend = mc._seg.numeric(plan)
-        ctrl_k = self.controller.kernel
-        plant_k = self.plant.kernel
+        plan = self.plan
         return (
-            plant_k._C, plant_k._P, self.held(), self.limit,
-            ctrl_k._c, ctrl_k._planes, type(self.controller) is RigidController,
-            compiled_loop.LAWS[law], force_set,
-            plan.circle_data, plan.polygon.data, seg_i, seg_f, blend,
-            plan.model.l1, plan.model.l2, float(plan.elbow),
-            lam_mode, _index_array(mc.active), mc.nu_p, lam_t0, lam_t1, lam0, removed,
-            mc.C_2_or_nan,
-            t_guard, new, settle, det.impact_force, det.impact_gap, det.settle_gap,
-            det.settle_velocity, PHASES.index(phase.value),
+            *self.plant.kernel.compiled_arguments, self.held(), self.limit,
+            *self.controller.kernel.compiled_arguments,
+            type(self.controller) is RigidController, compiled_loop.LAW_CODES[num.law],
+            num.force_set, plan.circle_data, plan.polygon.data, *num.segment, plan.model.l1,
+            plan.model.l2, float(plan.elbow), *num.lambda_args, *num.guards, num.phase_index,
         )  # fmt: skip
 
     def held(self) -> int:
@@ -210,13 +173,6 @@ class Loop:
         self.state = PlantState(t, q, dq, theta, dtheta, contact)
         self.sample = Sample(t, q, dq, row("tau"), theta, dtheta, row("U"), row("gap"),
                              row("dgap"), row("lambda_"), row("wrench"))  # fmt: skip
-
-
-_NO_INDICES = np.zeros(0, dtype=np.int64)
-
-
-def _index_array(idx: tuple[int, ...]) -> NDArray[np.int64]:
-    return np.array(idx, dtype=np.int64) if idx else _NO_INDICES
 
 
 def build_loop(cfg: RunConfig, law: str | None = None) -> Loop:
@@ -299,7 +255,7 @@ def simulate(
         stamp_a[k], tau_a[k], wrench_a[k] = s.stamp_ns, s.tau_spring, s.wrench
         if fast and k > 0 and (args := loop.phase_arguments()) is not None:
             k_stop, reason, held, sat = compiled_loop.run_samples(
-                k, n, h_ns, loop.plant._inv_h, *args, t_arr, q_a, dq_a, th_a, dth_a, U_a, Uc_a,
+                k, n, h_ns, loop.plant.inv_h, *args, t_arr, q_a, dq_a, th_a, dth_a, U_a, Uc_a,
                 V, gap_a, dgap_a, lam_a, lamd_a, pd_a, pnc_a, phase, stamp_a, tau_a, wrench_a,
             )  # fmt: skip
             loop.saturated += sat

@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -39,7 +40,7 @@ from .reference import Law, Phase, Reference
 from .segments import segment_jets
 from .task import JET_ORDER, Event, TaskPlan
 
-__all__ = ["CycleRecord", "PhaseMachine", "PhaseState"]
+__all__ = ["CycleRecord", "NumericPhase", "PhaseMachine", "PhaseState"]
 
 Array = NDArray[np.float64]
 
@@ -478,17 +479,79 @@ class PhaseMachine:
             return LAMBDA_RAMP, rec.t_ramp, rec.t_release, _NO_FORCE, _indices(ev.removed)
         return LAMBDA_STEADY, 0.0, 0.0, _NO_FORCE, _NONE
 
+    @property
+    def law(self) -> Law:
+        """The law of the current phase: free, transition (impact) or constrained."""
+        if self.phase is Phase.FREE:
+            return Law.FREE
+        if self.phase is Phase.IMPACT:
+            return Law.TRANSITION
+        return Law.CONSTRAINED
+
     def reference(self, t: float) -> Reference:
         p_jet, p_star = self._task_jets(t)
         q_d = self.plan.joint_jet(p_jet)
         p_nc = self.plan.nominal(t)[0]
-        if self.phase is Phase.FREE:
-            law = Law.FREE
-        elif self.phase is Phase.IMPACT:
-            law = Law.TRANSITION
-        else:
-            law = Law.CONSTRAINED
+        law = self.law
         q_star = self.plan.joint_jet(p_star) if p_star is not None else None
         force_set = self.active if law is Law.CONSTRAINED else ()
         lam, dlam, ddlam = self._lambda_target(t)
         return Reference(t, q_d, law, q_star, force_set, lam, p_jet[0].copy(), p_nc, dlam, ddlam)
+
+    # -- the numeric form, for the compiled loop -------------------------------------------------
+    def numeric(self, t: float) -> NumericPhase | None:
+        """The current phase as numbers for samples from t on (:mod:`.compiled_loop`): what
+        :meth:`reference` evaluates, and guards that hold while :meth:`advance` would change
+        nothing. None if the next sample needs this machine (a settle dwell running).
+
+        The guards (:func:`~.compiled_loop.run_samples` returns to the machine at the first
+        sample where one holds) cover every change of :meth:`_step_guards` and of the force
+        targets: free/constrained, t ≥ τ₀ or t ≥ t_ramp of the next event; approach, an impact
+        on a new constraint (:func:`impact_detected`); impact, the contact settled
+        (:func:`settled`: the dwell then runs here); detach, t ≥ t_d (the release is checked
+        here) and on take-off t ≥ the blend's end; and the end of the force blend after t_f.
+        """
+        plan, inf = self.plan, math.inf
+        phase, seg = self.phase, self._seg
+        t_guard, new, settle = inf, _NONE, _NONE
+        if phase in (Phase.FREE, Phase.CONSTRAINED):
+            ev = plan.event_at(self._event)
+            if ev.increase and ev.tau_0 is not None:
+                t_guard = ev.tau_0
+            elif not ev.increase and ev.t_ramp is not None:
+                t_guard = ev.t_ramp
+        elif phase is Phase.APPROACH:
+            new = _indices(seg.new)
+        elif phase is Phase.IMPACT:
+            if self._settle_since is not None:
+                return None
+            settle = _indices(self.settle_target())
+        elif phase is Phase.DETACH:
+            t_guard = seg.blend_end if seg.kind == "takeoff" else plan.event_at(self._event).t
+        lam_mode, lam_t0, lam_t1, lam0, removed = self.lambda_mode(t)
+        if lam_mode == LAMBDA_BLEND:
+            t_guard = min(t_guard, lam_t1)  # then ν_p is held (steady)
+        law = self.law
+        det = self.task.detection
+        return NumericPhase(
+            law, _indices(self.active if law is Law.CONSTRAINED else ()), seg.numeric(plan),
+            (lam_mode, _indices(self.active), self.nu_p, lam_t0, lam_t1, lam0, removed,
+             self.C_2_or_nan),
+            (t_guard, new, settle, det.impact_force, det.impact_gap, det.settle_gap,
+             det.settle_velocity),
+            _PHASE_INDEX[phase],
+        )  # fmt: skip
+
+
+class NumericPhase(NamedTuple):
+    """:meth:`PhaseMachine.numeric`: the arguments of :func:`~.compiled_loop.run_samples`."""
+
+    law: Law
+    force_set: NDArray[np.int64]  # the regulated constraints (constrained law), else empty
+    segment: tuple[NDArray[np.int64], Array, Array]  # seg_i, seg_f, blend of segment_jets
+    lambda_args: tuple  # the arguments of lambda_targets but t and the outputs
+    guards: tuple  # t_guard, new, settle, impact_force, impact_gap, settle_gap, settle_velocity
+    phase_index: int  # index of the phase in Phase (the runs' phase column)
+
+
+_PHASE_INDEX = {p: i for i, p in enumerate(Phase)}

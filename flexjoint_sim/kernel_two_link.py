@@ -820,6 +820,9 @@ class TwoLinkKernel:
         self._consts_py, self._planes_py = tuple(float(x) for x in consts), self.planes
         # what the compiled functions get (module docstring): arrays; plain Python: tuples
         self._C, self._P = _arguments(self._consts_py, self.planes)
+        #: (constants, planes) as the compiled ``_step`` and ``_outputs`` take them (callers
+        #: that compile their own loop around them: flexjoint_control.compiled_loop)
+        self.compiled_arguments = (self._C, self._P)
         self._no_lambda = self._C[:0]  # the empty λ of _outputs (no wrench)
 
     def step(

@@ -112,7 +112,7 @@ class Plant:
         self._pack_n: Callable[..., bytes] = struct.Struct(f"{self.n}d").pack
         self._pack_m: Callable[..., bytes] = struct.Struct(f"{self.m}d").pack
         self._shape_n = (self.n,)
-        self._inv_h = 1.0 / self.h
+        self._inv_h = self.inv_h = 1.0 / self.h  # λ = P / h as P · inv_h
 
     def next_time(self, t: float) -> float:
         """t_{k+1} = (k + 1)·h on the integer-nanosecond grid, as the nodes stamp samples.
