@@ -39,8 +39,10 @@ def _node(name: str) -> tuple[Any, Any, Any]:
     import rclpy
     from rclpy.experimental import EventsExecutor
 
+    from flexjoint_common.ros_env import apply_defaults
     from flexjoint_common.ros_io import contract_qos
 
+    apply_defaults()  # as the nodes: synchronous publication unless the environment says
     rclpy.init()
     node = rclpy.create_node(name)
     executor = EventsExecutor()
@@ -167,7 +169,11 @@ def main() -> int:
     domain, _lock = claim_domain()
     os.environ["ROS_DOMAIN_ID"] = str(domain)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    print(f"ROS_DOMAIN_ID {domain}, load average {os.getloadavg()}")
+    from flexjoint_common.ros_env import apply_defaults
+
+    mode = apply_defaults()["RMW_FASTRTPS_PUBLICATION_MODE"]
+    print(f"ROS_DOMAIN_ID {domain}, RMW_FASTRTPS_PUBLICATION_MODE {mode}, load average "
+          f"{os.getloadavg()}")
     for spec in args.configs.split(","):
         k, r = (int(x) for x in spec.split(":"))
         res = _run_config(k, r, args.steps)

@@ -42,6 +42,9 @@ def init_ros(args: Sequence[str] | None) -> None:
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
+    from .ros_env import apply_defaults
+
+    apply_defaults()  # before rclpy starts the middleware (ros_env)
     rclpy.init(args=list(args) if args is not None else None,
                signal_handler_options=SignalHandlerOptions.NO)  # fmt: skip
     STOP.install()

@@ -81,7 +81,6 @@ from __future__ import annotations
 import argparse
 import gc
 import math
-import os
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -1418,9 +1417,11 @@ def run(args: argparse.Namespace, out: Callable[[str], None] = print) -> int:
     from rclpy.exceptions import NameValidationException
     from rclpy.executors import ExternalShutdownException
 
+    from flexjoint_common.ros_env import TOOL_DEFAULTS, apply_defaults
+
     # this machine only unless the environment says otherwise (ROS_AUTOMATIC_DISCOVERY_RANGE,
-    # ROS_STATIC_PEERS: README, "Running across machines")
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    # ROS_STATIC_PEERS: README, "Running across machines"), synchronous publication (ros_env)
+    apply_defaults(TOOL_DEFAULTS)
     rclpy.init(args=["check_driver"])
     probe = None
     interrupted = False

@@ -59,7 +59,6 @@ import argparse
 import ctypes
 import importlib
 import math
-import os
 import sys
 import time
 from collections.abc import Iterator, Sequence
@@ -68,6 +67,7 @@ from pathlib import Path
 from typing import Any
 
 from flexjoint_common import contract, msgdefs
+from flexjoint_common.ros_env import TOOL_DEFAULTS, apply_defaults
 from flexjoint_control.bag import CONTRACT_TOPICS, BagError, BagMessage, BagReader
 
 __all__ = [
@@ -494,8 +494,9 @@ def run(args: argparse.Namespace, ros_args: Sequence[str] | None = None) -> int:
     from rclpy.executors import ExternalShutdownException
 
     # this machine only unless the environment says otherwise (README, "Running across
-    # machines": ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET or ROS_STATIC_PEERS open it)
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    # machines": ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET or ROS_STATIC_PEERS open it), and
+    # synchronous publication (flexjoint_common.ros_env)
+    apply_defaults(TOOL_DEFAULTS)
     try:  # the default context: rclpy's SIGINT / SIGTERM handlers shut it down
         rclpy.init(args=list(ros_args) if ros_args is not None else [NODE_NAME])
     except Exception as exc:  # rcl rejects the ROS arguments
