@@ -2,10 +2,14 @@
 
 Writes the contract's 1 kHz topics (joint_states, motor_states, constraint_states,
 contact_wrench, clock, motor_command, lyapunov, ee_reference, ee_nominal) for ``--seconds`` of
-samples four ways: ``write_block`` of ``cdr.*_block`` payloads, ``cdr.encode_*`` + ``write``,
-``write`` of pre-encoded bytes (what the live recorder does), and ``write_msg`` of mappings. Then
-reads them back (raw, decoded, ``arrays``). Prints the chunk period. Times are the thread's CPU
-time (best of ``--repeats``), which a busy shared machine inflates less than wall-clock time.
+samples: ``write_rows`` of rows filled in place (``block_layout``, ``cdr.message_layout``),
+``write_block`` of ``cdr.*_block`` payloads, ``cdr.encode_*`` + ``write``, ``write`` of
+pre-encoded bytes (what the live recorder does), ``write_msg`` of mappings, and the headless
+run's recorder (``BagSink``, told per chunk of samples with ``write_steps`` and per sample with
+``write_step``: its nine topics plus task_phase and diagnostics). Then reads them back (raw,
+decoded, ``arrays``). Prints the chunk period. Times are the thread's CPU time (best of
+``--repeats``), which a busy shared machine inflates less than wall-clock time (the final fsync's
+wait is not in them).
 
 Usage: ``.venv/bin/python bench/bag_write.py [--seconds S] [--repeats R]``
 """
@@ -23,6 +27,7 @@ import numpy as np
 
 from flexjoint_common.msgdefs import cdr
 from flexjoint_control.bag import CONTRACT_TOPICS, BagReader, BagWriter
+from flexjoint_control.recording import BLOCK, BagSink
 
 clock = time.thread_time
 TOPICS = ("joint_states", "motor_states", "constraint_states", "contact_wrench", "/clock",
@@ -54,6 +59,62 @@ def run_block(path: Path, stamps: np.ndarray, q: np.ndarray, block: int = 1000) 
                 "ee_reference": (cdr.encode_point_stamped_block(s, "world", p), s),
                 "ee_nominal": (cdr.encode_point_stamped_block(s, "world", p), s),
             })  # fmt: skip
+
+
+def run_rows(path: Path, stamps: np.ndarray, q: np.ndarray, block: int = 1000) -> None:
+    layouts = {
+        "joint_states": cdr.message_layout(cdr.JOINT_STATE, "", NAMES, 2, 2, 2),
+        "motor_states": cdr.message_layout(cdr.JOINT_STATE, "", NAMES, 2, 2, 2),
+        "constraint_states": cdr.message_layout(cdr.JOINT_STATE, "", CONSTRAINTS, 2, 2, 2),
+        "contact_wrench": cdr.message_layout(cdr.WRENCH_STAMPED, "world"),
+        "/clock": cdr.message_layout(cdr.CLOCK),
+        "motor_command": cdr.message_layout(cdr.JOINT_STATE, "", NAMES, 0, 0, 2),
+        "lyapunov": cdr.message_layout(cdr.FLOAT64),
+        "ee_reference": cdr.message_layout(cdr.POINT_STAMPED, "world"),
+        "ee_nominal": cdr.message_layout(cdr.POINT_STAMPED, "world"),
+    }
+    with writer(path) as w:
+        layout = w.block_layout(layouts)
+        rows = layout.new(block)  # the constants once; the fields block after block
+        for a in range(0, len(stamps), block):
+            s, x = stamps[a : a + block], q[a : a + block]
+            r = rows[: len(s)]
+            sec, nanosec = cdr.split_stamps(s)
+            for topic in layouts:
+                msg = r[topic]
+                if topic != "lyapunov":
+                    msg["sec"], msg["nanosec"] = sec, nanosec
+                if topic in ("joint_states", "motor_states", "constraint_states"):
+                    msg["position"] = msg["velocity"] = msg["effort"] = x
+                elif topic == "motor_command":
+                    msg["effort"] = x
+                elif topic == "lyapunov":
+                    msg["data"] = x[:, 0]
+                elif topic != "/clock":
+                    msg["values"][:, :2] = x
+            w.write_rows(layout, r, s)
+
+
+class _Phase:
+    def as_json_dict(self) -> dict:
+        return {"phase": "free", "cycle": 0}
+
+
+def run_sink(path: Path, stamps: np.ndarray, q: np.ndarray, steps: bool) -> None:
+    n = len(stamps)
+    rows = {key: q for key in ("q", "dq", "tau", "theta", "dtheta", "U", "U_cmd", "gap", "dgap",
+                               "lambda_", "wrench", "p_d", "p_nc")}  # fmt: skip
+    rows["V"], rows["stamp"] = q[:, 0], stamps
+    sink = BagSink(BagWriter(path), NAMES, CONSTRAINTS, 1000.0)
+    sink.bind(rows)
+    sink.write_step(0, int(stamps[0]), _Phase(), False)
+    if steps:
+        for a in range(1, n, 300):  # the compiled loop's chunks of samples
+            sink.write_steps(a, min(n, a + 300))
+    else:
+        for k in range(1, n):
+            sink.write_step(k, int(stamps[k]), None, False)
+    sink.close()
 
 
 def run_encode(path: Path, stamps: np.ndarray, q: np.ndarray) -> None:
@@ -127,6 +188,7 @@ def main() -> None:
 
         print(f"{n} samples x {len(TOPICS)} topics = {n_msgs} messages")
         cases = {
+            "write_rows (in place)": lambda: run_rows(bag, stamps, q),
             "write_block (cdr.*_block)": lambda: run_block(bag, stamps, q),
             "cdr.encode_* + write": lambda: run_encode(bag, stamps, q),
             "write (pre-encoded bytes)": lambda: run_raw(bag, stamps, payload),
@@ -135,6 +197,11 @@ def main() -> None:
         for name, fn in cases.items():
             t = best(fn, args.repeats, clean)
             print(f"  {name:28s} {t / n_msgs * 1e6:6.2f} µs/msg   {t:6.3f} s total")
+        print(f"headless run recorder (BagSink, blocks of {BLOCK} samples):")
+        for name, steps in (("write_steps (300 samples)", True),
+                            ("write_step per sample", False)):  # fmt: skip
+            t = best(lambda steps=steps: run_sink(bag, stamps, q, steps), args.repeats, clean)
+            print(f"  {name:28s} {t / n * 1e6:6.2f} µs/sample {t:6.3f} s total")
         clean()
         run_block(bag, stamps, q)
         reader = BagReader(bag)

@@ -18,11 +18,16 @@ chunk). The default chunk of 512 KiB holds ~0.55 s of the contract's nine 1 kHz 
 
 The verbs are rosbag2's (``create_topic``, ``write``); the MCAP records follow the MCAP
 specification (https://mcap.dev/spec) and are written here rather than by ``mcap.writer`` so that
-a block of samples can be laid out with numpy in one pass (:meth:`BagWriter.write_block`).
+a block of samples can be laid out with numpy in one pass (:meth:`BagWriter.write_block`), or
+filled in place (:meth:`BagWriter.block_layout`, :meth:`BagWriter.write_rows`: the messages'
+fields set column by column in the rows of MCAP records, no per-message work). The open chunk
+lives in one buffer reused from chunk to chunk, with room for the chunk's opening before its
+records and its message indexes after them, so a chunk is one ``write`` without a copy.
 """
 
 from __future__ import annotations
 
+import bisect
 import contextlib
 import errno
 import functools
@@ -46,6 +51,7 @@ from flexjoint_common import contract, msgdefs
 from flexjoint_common.msgdefs import cdr
 
 __all__ = [
+    "CHUNK_OPENING",
     "CONTRACT_TOPICS",
     "DEFAULT_CHUNK_DURATION_NS",
     "DEFAULT_CHUNK_SIZE",
@@ -53,6 +59,7 @@ __all__ = [
     "BagMessage",
     "BagReader",
     "BagWriter",
+    "BlockLayout",
     "QosProfile",
     "RepairReport",
     "TopicInfo",
@@ -249,10 +256,21 @@ _MSG_HEADER = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, log
 _MSG_FIELDS = struct.Struct("<HIQQ")
 _RECORD = struct.Struct("<BQ")
 _U16, _U32, _U64 = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q")
+_INDEX_HEAD = struct.Struct("<BQHI")  # message index: opcode, length, channel, bytes of pairs
+_EMPTY_STRING = _U32.pack(0)  # an MCAP string "" (the chunk's compression: none)
 _CHUNK_HEAD = struct.Struct("<QQQI")  # start, end, uncompressed size, crc
 _FOOTER = struct.Struct("<BQQQI")
 _FOOTER_SIZE = _FOOTER.size + len(MAGIC)  # 37
+#: Bytes of an uncompressed chunk record before its records: record header (9), start, end,
+#: uncompressed size, CRC (28), compression "" (4), records length (8).
+CHUNK_OPENING = 9 + _CHUNK_HEAD.size + 4 + 8
 _MAX_TIME = 2**64 - 1
+
+
+def _bytes_view(data: Any) -> memoryview:
+    """``data`` (bytes-like, e.g. a C-contiguous numpy array) as a flat memoryview of bytes."""
+    view = memoryview(data)
+    return view if view.ndim == 1 and view.itemsize == 1 else view.cast("B")
 
 
 def _record(op: int, body: bytes) -> bytes:
@@ -346,23 +364,27 @@ class _McapFile:
         header = _string("ros2") + _string(LIBRARY) if header_body is None else header_body
         self.write(MAGIC + _record(OP_HEADER, header))
 
-    def write(self, data: bytes | bytearray) -> None:
+    def write(self, data: bytes | bytearray | memoryview) -> None:
         """Append ``data`` whole, or raise OSError with the file cut back to where it was
-        (disk full, file size limit: a partly written record is never left behind)."""
+        (disk full, file size limit: a partly written record is never left behind; also when
+        e.g. KeyboardInterrupt stops a write that the system cut short)."""
         fh = self._fh
         if fh is None:
             raise OSError(errno.EBADF, "the bag file is already closed")
-        view = memoryview(data)
+        view = _bytes_view(data)
+        size = view.nbytes
         try:
             while view:
                 n = fh.write(view)
                 if n is None or n <= 0:
                     raise OSError(errno.EIO, "short write")
                 view = view[n:]
-        except OSError:
+        except BaseException:
             self.truncate(self.offset)
             raise
-        self.offset += len(data)
+        finally:
+            view.release()  # no view of the caller's buffer left behind (it may be resized)
+        self.offset += size
 
     def truncate(self, offset: int) -> None:
         """Cut the file back to ``offset`` (a record boundary) and write on from there; if even
@@ -397,27 +419,53 @@ class _McapFile:
         records: bytes | bytearray | memoryview,
         start: int,
         end: int,
-        indexes: Mapping[int, bytes],
+        indexes: Mapping[int, bytes | bytearray | memoryview],
     ) -> None:
         """One uncompressed chunk and its message index records (``indexes``: channel -> the
-        (log_time, offset) uint64 pairs)."""
-        head = _CHUNK_HEAD.pack(start, end, len(records), zlib.crc32(records)) + _string("")
-        head += _U64.pack(len(records))
-        chunk_length = 9 + len(head) + len(records)
+        (log_time, offset) uint64 pairs, as bytes), in one all-or-nothing :meth:`write`."""
+        buf = bytearray(CHUNK_OPENING)
+        buf += records
+        self.write_chunk_buffer(buf, len(buf) - CHUNK_OPENING, start, end, indexes)
+
+    def write_chunk_buffer(
+        self,
+        buf: bytearray,
+        size: int,
+        start: int,
+        end: int,
+        indexes: Mapping[int, bytes | bytearray | memoryview],
+    ) -> None:
+        """:meth:`write_chunk` of the ``size`` bytes of records at ``buf[CHUNK_OPENING:]``:
+        the chunk's opening is put in the bytes before them and its message indexes after
+        them, so that the chunk goes to the file in a single write (one system call, as a
+        chunk is never half on disk but when the write itself is cut short) without copying
+        the records."""
+        with memoryview(buf) as view, view[CHUNK_OPENING : CHUNK_OPENING + size] as records:
+            crc = zlib.crc32(records)
+        chunk_length = CHUNK_OPENING + size
         index_offsets, parts, pos = {}, [], self.offset + chunk_length
         counts = {}
         for cid, pairs in indexes.items():
-            rec = _record(OP_MESSAGE_INDEX, _U16.pack(cid) + _U32.pack(len(pairs)) + pairs)
+            view = _bytes_view(pairs)
+            n = view.nbytes
+            parts.append(_INDEX_HEAD.pack(OP_MESSAGE_INDEX, 6 + n, cid, n))
+            parts.append(view)
             index_offsets[cid] = pos
-            counts[cid] = len(pairs) // 16
-            pos += len(rec)
-            parts.append(rec)
+            counts[cid] = n // 16
+            pos += 15 + n
         info = _ChunkInfo(
             start, end, self.offset, chunk_length, index_offsets,
-            pos - self.offset - chunk_length, "", len(records), len(records), counts,
+            pos - self.offset - chunk_length, "", size, size, counts,
         )  # fmt: skip
-        opening = _RECORD.pack(OP_CHUNK, len(head) + len(records)) + head
-        self.write(b"".join([opening, records, *parts]))
+        buf[:CHUNK_OPENING] = (
+            _RECORD.pack(OP_CHUNK, chunk_length - 9)
+            + _CHUNK_HEAD.pack(start, end, size, crc)
+            + _EMPTY_STRING  # compression: none
+            + _U64.pack(size)
+        )
+        buf[chunk_length : pos - self.offset] = b"".join(parts)
+        with memoryview(buf) as view, view[: pos - self.offset] as chunk:
+            self.write(chunk)  # (no view of buf outlives this: buf is reused and grows)
         self.chunks.append(info)
         for cid, n in counts.items():
             self.counts[cid] = self.counts.get(cid, 0) + n
@@ -587,6 +635,103 @@ class _Channel:
         self.count = 0  # messages in written chunks
 
 
+class BlockLayout:
+    """Rows of messages laid out as MCAP message records, for :meth:`BagWriter.write_rows`:
+    row k holds one message of each topic, each record ``opcode, length, channel, sequence,
+    log_time, publish_time, payload``.
+
+    :meth:`new` gives N rows as a numpy structured array with the constant bytes in place
+    (record headers, the payloads' constants); its field ``topic`` (as passed to
+    :meth:`BagWriter.block_layout`) is that topic's payload: a
+    :class:`~flexjoint_common.msgdefs.cdr.MessageLayout`'s fields (``rows[topic]["position"]``)
+    or, for a topic given a byte size, the raw (N, size) bytes. Get one from
+    :meth:`BagWriter.block_layout`.
+    """
+
+    __slots__ = ("_triples", "channels", "cids", "dtype", "ends", "headers", "lengths",
+                 "rec_ends", "rec_starts", "size", "template", "topics", "writer")  # fmt: skip
+
+    def __init__(
+        self, writer: BagWriter | None, channels: Sequence[_Channel], topics: Sequence[str],
+        payloads: Sequence[int | cdr.MessageLayout],
+    ) -> None:  # fmt: skip
+        names: list[str] = []
+        formats: list[Any] = []
+        offsets: list[int] = []
+        template = bytearray()
+        headers = []
+        for i, (ch, topic, payload) in enumerate(zip(channels, topics, payloads, strict=True)):
+            size = payload if isinstance(payload, int) else payload.size
+            pos = len(template)
+            template += _MSG_HEADER.pack(OP_MESSAGE, 22 + size, ch.id, 0, 0, 0)
+            template += bytes(size) if isinstance(payload, int) else payload.template.tobytes()
+            for name, fmt, at in (("seq", "<u4", 11), ("log", "<u8", 15), ("pub", "<u8", 23)):
+                names.append(f"#{name}{i}")  # (a topic name cannot start with '#')
+                formats.append(fmt)
+                offsets.append(pos + at)
+            if size:
+                names.append(topic)
+                formats.append(("u1", (size,)) if isinstance(payload, int) else payload.dtype)
+                offsets.append(pos + 31)
+            headers.append((f"#seq{i}", f"#log{i}", f"#pub{i}"))
+        self.writer = writer
+        self.channels = tuple(channels)
+        self.topics = tuple(topics)
+        self.size = len(template)
+        self.dtype = np.dtype(
+            {"names": names, "formats": formats, "offsets": offsets, "itemsize": self.size}
+        )
+        self.template = np.frombuffer(bytes(template), dtype=np.uint8)
+        self.headers = tuple(headers)
+        self.cids = np.array([ch.id for ch in channels], dtype=np.uint64)
+        self.lengths = np.array(
+            [31 + (p if isinstance(p, int) else p.size) for p in payloads], dtype=np.int64
+        )
+        self.ends = np.cumsum(self.lengths)
+        self.rec_ends = self.ends.tolist()  # byte end and start of each record in a row
+        self.rec_starts = (self.ends - self.lengths).tolist()
+        self._triples = np.empty((0, len(channels), 3), dtype=np.uint64)
+
+    def new(self, n_rows: int) -> np.ndarray:
+        """N rows holding the constants (header fields and payloads still to be set)."""
+        rows = np.empty(n_rows, dtype=self.dtype)
+        rows.view(np.uint8).reshape(n_rows, self.size)[...] = self.template
+        return rows
+
+    def triples(self, log: NDArray[np.uint64]) -> NDArray[np.uint64]:
+        """(channel, log time, byte offset in the rows) of each message of N rows, in file
+        order: (N * T, 3)."""
+        n_rows = log.shape[0]
+        if self._triples.shape[0] < n_rows:  # the constant columns, kept for up to 8192 rows
+            t = np.empty((max(n_rows, min(2 * self._triples.shape[0], 8192)),
+                          len(self.channels), 3), dtype=np.uint64)  # fmt: skip
+            t[:, :, 0] = self.cids
+            t[:, :, 1] = 0
+            t[:, :, 2] = np.arange(t.shape[0], dtype=np.uint64)[:, None] * np.uint64(self.size)
+            t[:, :, 2] += np.array(self.rec_starts, dtype=np.uint64)
+            if n_rows > 8192:
+                t[:, :, 1] = log[:, None]
+                return t.reshape(-1, 3)
+            self._triples = t
+        triples = self._triples[:n_rows].copy()
+        triples[:, :, 1] = log[:, None]
+        return triples.reshape(-1, 3)
+
+    def _set_headers(
+        self, rows: np.ndarray, log: NDArray[np.uint64], pubs: Sequence[np.ndarray]
+    ) -> None:
+        """Sequence numbers (counted on from each channel's), log and publish times."""
+        n_rows = log.shape[0]
+        seqs: dict[int, np.ndarray] = {}
+        for ch, (f_seq, f_log, f_pub), pub in zip(self.channels, self.headers, pubs, strict=True):
+            seq = seqs.get(ch.seq)
+            if seq is None:
+                seq = seqs[ch.seq] = (ch.seq + np.arange(n_rows, dtype=np.uint64)) & 0xFFFFFFFF
+            rows[f_seq] = seq
+            rows[f_log] = log
+            rows[f_pub] = pub
+
+
 class BagWriter:
     """Writes a rosbag2 MCAP bag: ``create_topic`` then ``write`` / ``write_msg`` /
     ``write_block``, then ``close`` (or use it as a context manager).
@@ -652,8 +797,13 @@ class BagWriter:
         self._channels: list[_Channel] = []
         self._by_name: dict[str, _Channel] = {}  # both "/name" and "name"
         self._schemas: dict[str, int] = {}
-        self._buf = bytearray()  # the open chunk's records
+        # the open chunk's records: _committed bytes from CHUNK_OPENING on (the chunk's opening
+        # goes before them, its indexes after); once rows are written, the buffer is reused from
+        # chunk to chunk (no fresh memory for each chunk), past _committed it is then garbage
+        self._buf = bytearray(CHUNK_OPENING)
+        self._reuse_buf = False
         self._idx = array("Q")  # its (channel, log_time, offset) triples
+        self._block_layouts: dict[tuple[tuple[int, int], ...], BlockLayout] = {}
         self._committed = 0  # bytes of _buf holding complete, indexed messages
         self._chunk_start, self._chunk_end = _MAX_TIME, 0
         self._closed = False
@@ -706,6 +856,26 @@ class BagWriter:
         ``type_name`` is ``pkg/msg/Type``; ``qos`` defaults to :func:`contract_qos`. Creating an
         existing topic again with the same type and QoS does nothing.
         """
+        if self._create_topic(name, type_name, qos):
+            self._write_metadata()
+
+    def create_topics(self, topics: Mapping[str, str], *, qos: QosProfile | None = None) -> None:
+        """:meth:`create_topic` for each ``name: type_name`` of ``topics``, metadata.yaml written
+        once for all of them."""
+        created = False
+        try:
+            for name, type_name in topics.items():
+                created = self._create_topic(name, type_name, qos) or created
+        except BaseException:
+            if created:
+                with contextlib.suppress(BagError):
+                    self._write_metadata()
+            raise
+        if created:
+            self._write_metadata()
+
+    def _create_topic(self, name: str, type_name: str, qos: QosProfile | None) -> bool:
+        """Add the topic's schema and channel records; False if it exists already."""
         self._check_open()
         if not isinstance(name, str) or not _TOPIC_NAME.match(name):
             raise BagError(f"invalid topic name {name!r} (ROS names: letters, digits, _ and /)")
@@ -722,7 +892,7 @@ class BagWriter:
         existing = self._by_name.get(topic)
         if existing is not None:
             if existing.info.type == full_type and existing.info.qos == qos:
-                return
+                return False
             raise BagError(
                 f"topic {topic} already exists with type {existing.info.type} and "
                 f"{existing.info.qos}"
@@ -746,7 +916,7 @@ class BagWriter:
             raise self._io_error(exc) from None
         self._channels.append(channel)
         self._by_name[topic] = self._by_name[topic[1:]] = channel
-        self._write_metadata()
+        return True
 
     # -- messages --
 
@@ -766,11 +936,16 @@ class BagWriter:
         except (struct.error, TypeError):
             raise self._bad_times(topic, log_time_ns, publish_time_ns) from None
         offset = self._committed
-        if len(self._buf) != offset:
-            self._drop_uncommitted()
+        buf = self._buf
+        at = CHUNK_OPENING + offset
         # each step below is one C call, so a signal handler calling close() between two of them
-        # finds either a committed message or bytes past _committed that it drops
-        self._buf += rec + data
+        # finds either a committed message or bytes / an index entry past _committed (dropped)
+        if len(buf) == at:  # nothing past the committed bytes (so no interrupted write either)
+            buf += rec + data
+        else:  # a reused buffer, or an interrupted write to forget
+            if self._idx and self._idx[-1] >= offset:
+                self._drop_uncommitted()
+            buf[at : at + 31 + len(data)] = rec + data
         self._idx.extend((ch.id, log_time_ns, offset))
         self._committed = offset + 31 + len(data)
         ch.seq = (ch.seq + 1) & 0xFFFFFFFF
@@ -784,8 +959,8 @@ class BagWriter:
             self._flush_chunk()
 
     def _drop_uncommitted(self) -> None:
-        """Forget a message a signal handler interrupted before its commit."""
-        del self._buf[self._committed :]
+        """Forget a message a signal handler interrupted before its commit (its index entry;
+        the bytes of _buf past _committed mean nothing)."""
         idx = self._idx
         while idx and idx[-1] >= self._committed:
             del idx[-3:]
@@ -825,15 +1000,8 @@ class BagWriter:
         :meth:`write` give, in a fraction of the time.
         """
         self._check_open()
-        log = np.asarray(log_time_ns)
-        if log.ndim != 1 or not (np.issubdtype(log.dtype, np.integer) or log.size == 0):
-            raise BagError("write_block: log_time_ns must be a 1-D array of integer nanoseconds")
-        log = log.astype(np.uint64) if log.size == 0 or log.min() >= 0 else None
-        if log is None:
-            raise BagError("write_block: log_time_ns must be >= 0")
+        log = self._log_times(log_time_ns, "write_block")
         n_rows = log.shape[0]
-        if n_rows > 1 and np.any(log[1:] < log[:-1]):
-            raise BagError("write_block: log_time_ns must be non-decreasing")
         specs = []
         for topic, value in messages.items():
             ch = self._by_name.get(topic)
@@ -846,97 +1014,195 @@ class BagWriter:
                     f"write_block: {ch.topic}: expected a ({n_rows}, size) uint8 array, got "
                     f"{payload.dtype} {payload.shape}"
                 )
-            if pub is None:
+            if pub is None or pub is log_time_ns:
                 pub_arr = log
             else:
-                pub_arr = np.asarray(pub)
-                if pub_arr.shape != (n_rows,) or not np.issubdtype(pub_arr.dtype, np.integer):
-                    raise BagError(
-                        f"write_block: {ch.topic}: publish times must be a ({n_rows},) int array"
-                    )
-                if n_rows and pub_arr.min() < 0:
-                    raise BagError(f"write_block: {ch.topic}: publish times must be >= 0")
+                pub_arr = self._publish_times(pub, log, f"write_block: {ch.topic}")
             specs.append((ch, payload, pub_arr))
         if n_rows == 0 or not specs:
             return
-        rows, ends = self._layout_rows(log, specs)
-        self._append_rows(rows, ends, log, specs)
+        key = tuple((ch.id, payload.shape[1]) for ch, payload, _ in specs)
+        layout = self._block_layouts.get(key)
+        if layout is None:
+            if len(self._block_layouts) >= 64:
+                self._block_layouts.clear()
+            channels = [ch for ch, _, _ in specs]
+            layout = self._block_layouts[key] = BlockLayout(
+                None, channels, [f"#data{i}" for i in range(len(specs))], [k[1] for k in key]
+            )
+        rows = layout.new(n_rows)
+        for topic, (_, payload, _) in zip(layout.topics, specs, strict=True):
+            if payload.shape[1]:
+                rows[topic] = payload
+        layout._set_headers(rows, log, [pub for _, _, pub in specs])
+        self._append_rows(layout, rows, log, layout.triples(log), 0, n_rows)
+
+    def block_layout(
+        self, topics: Mapping[str, int | cdr.MessageLayout] | Sequence[tuple[str, Any]]
+    ) -> BlockLayout:
+        """The layout of rows holding one message of each of ``topics`` (in this order), given
+        its payload's :func:`~flexjoint_common.msgdefs.cdr.message_layout` or byte size: fill
+        ``layout.new(n)`` and hand it to :meth:`write_rows`. Keep it for the next rows."""
+        self._check_open()
+        items = list(topics.items() if isinstance(topics, Mapping) else topics)
+        channels, names, payloads = [], [], []
+        for topic, payload in items:
+            ch = self._by_name.get(topic)
+            if ch is None:
+                raise self._unknown(topic)
+            if ch in channels:
+                raise BagError(f"block_layout: topic {ch.topic} given twice")
+            if isinstance(payload, bool) or not (
+                (isinstance(payload, int) and payload >= 0)
+                or isinstance(payload, cdr.MessageLayout)
+            ):
+                raise BagError(f"block_layout: {ch.topic}: expected a byte size or a "
+                               f"cdr.MessageLayout, got {payload!r}")  # fmt: skip
+            channels.append(ch)
+            names.append(topic)
+            payloads.append(payload)
+        return BlockLayout(self, channels, names, payloads)
+
+    def write_rows(
+        self,
+        layout: BlockLayout,
+        rows: np.ndarray,
+        log_time_ns: ArrayLike,
+        publish_time_ns: Mapping[str, ArrayLike] | None = None,
+        *,
+        events: Sequence[tuple[int, str, bytes, int, int]] = (),
+    ) -> None:
+        """Write N rows of ``layout.new(N)`` whose payload fields are set, row k at log time
+        ``log_time_ns[k]`` (non-decreasing). ``publish_time_ns`` maps a topic (as named in the
+        layout) to its (N,) publish times; the others' default to the log time. The header
+        fields are set here (the rows are modified).
+
+        ``events``: single messages ``(i, topic, data, log_time_ns, publish_time_ns)`` of
+        topics not in the layout, written (as by :meth:`write`) before row i (after the last
+        row for i = N), in this order (i non-decreasing).
+
+        The file is byte for byte what :meth:`write_block` and :meth:`write` (or :meth:`write`,
+        message by message) give for the same messages in the same order.
+        """
+        self._check_open()
+        if not isinstance(layout, BlockLayout) or layout.writer is not self:
+            raise BagError("write_rows: layout must come from this writer's block_layout()")
+        log = self._log_times(log_time_ns, "write_rows")
+        n_rows = log.shape[0]
+        if not isinstance(rows, np.ndarray) or rows.dtype != layout.dtype or rows.shape != (
+            n_rows,
+        ):
+            raise BagError(f"write_rows: expected ({n_rows},) rows of layout.new()")
+        pubs = []
+        extra = set(publish_time_ns or ()) - set(layout.topics)
+        if extra:
+            raise BagError(f"write_rows: publish times of topics not in the layout: {extra}")
+        for topic in layout.topics:
+            pub = None if publish_time_ns is None else publish_time_ns.get(topic)
+            pubs.append(log if pub is None or pub is log_time_ns
+                        else self._publish_times(pub, log, f"write_rows: {topic}"))
+        at = 0
+        for event in events:
+            i, topic = event[0], event[1]
+            ch = self._by_name.get(topic)
+            if ch is None:
+                raise self._unknown(topic)
+            if ch in layout.channels:
+                raise BagError(f"write_rows: event topic {ch.topic} is one of the layout's")
+            if isinstance(i, bool) or not isinstance(i, (int, np.integer)) or not (
+                at <= i <= n_rows
+            ):
+                raise BagError(f"write_rows: event rows must be non-decreasing in 0..{n_rows}, "
+                               f"got {i!r}")  # fmt: skip
+            at = int(i)
+        if not layout.topics or n_rows == 0:
+            for _, topic, data, log_e, pub_e in events:
+                self.write(topic, data, log_e, pub_e)
+            return
+        layout._set_headers(rows, log, pubs)
+        rows = np.ascontiguousarray(rows)
+        triples = layout.triples(log)
+        r0 = 0
+        for i, topic, data, log_e, pub_e in events:
+            if i > r0:
+                self._append_rows(layout, rows, log, triples, r0, int(i))
+                r0 = int(i)
+            self.write(topic, data, log_e, pub_e)
+        if r0 < n_rows:
+            self._append_rows(layout, rows, log, triples, r0, n_rows)
 
     @staticmethod
-    def _layout_rows(
-        log: NDArray[np.uint64], specs: list[tuple[_Channel, np.ndarray, np.ndarray]]
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """The rows as MCAP message records (numpy structured array); byte end of each
-        message within the flattened rows."""
+    def _log_times(log_time_ns: ArrayLike, what: str) -> NDArray[np.uint64]:
+        log = np.asarray(log_time_ns)
+        if log.ndim != 1 or not (np.issubdtype(log.dtype, np.integer) or log.size == 0):
+            raise BagError(f"{what}: log_time_ns must be a 1-D array of integer nanoseconds")
+        if log.size and log.min() < 0:
+            raise BagError(f"{what}: log_time_ns must be >= 0")
+        if log.shape[0] > 1 and np.any(log[1:] < log[:-1]):
+            raise BagError(f"{what}: log_time_ns must be non-decreasing")
+        return log.astype(np.uint64)
+
+    @staticmethod
+    def _publish_times(pub: ArrayLike, log: NDArray[np.uint64], what: str) -> np.ndarray:
+        pub_arr = np.asarray(pub)
         n_rows = log.shape[0]
-        names, formats, offsets, ends = [], [], [], []
-        pos = 0
-        for i, (_, payload, _) in enumerate(specs):
-            for fname, fmt, size in (
-                ("op", "u1", 1), ("len", "<u8", 8), ("cid", "<u2", 2), ("seq", "<u4", 4),
-                ("log", "<u8", 8), ("pub", "<u8", 8),
-            ):  # fmt: skip
-                names.append(f"{fname}{i}")
-                formats.append(fmt)
-                offsets.append(pos)
-                pos += size
-            names.append(f"data{i}")
-            formats.append(("u1", (payload.shape[1],)) if payload.shape[1] else "V0")
-            offsets.append(pos)
-            pos += payload.shape[1]
-            ends.append(pos)
-        dtype = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": pos})
-        rows = np.empty(n_rows, dtype=dtype)
-        for i, (ch, payload, pub) in enumerate(specs):
-            rows[f"op{i}"] = OP_MESSAGE
-            rows[f"len{i}"] = 22 + payload.shape[1]
-            rows[f"cid{i}"] = ch.id
-            rows[f"seq{i}"] = (ch.seq + np.arange(n_rows, dtype=np.uint64)) & 0xFFFFFFFF
-            rows[f"log{i}"] = log
-            rows[f"pub{i}"] = pub
-            if payload.shape[1]:
-                rows[f"data{i}"] = payload
-        flat_ends = (np.arange(n_rows, dtype=np.int64)[:, None] * pos + np.array(ends)).ravel()
-        return rows, flat_ends
+        if pub_arr.shape != (n_rows,) or not np.issubdtype(pub_arr.dtype, np.integer):
+            raise BagError(f"{what}: publish times must be a ({n_rows},) int array")
+        if n_rows and pub_arr.min() < 0:
+            raise BagError(f"{what}: publish times must be >= 0")
+        return pub_arr
 
     def _append_rows(
-        self,
-        rows: np.ndarray,
-        ends: NDArray[np.int64],
-        log: NDArray[np.uint64],
-        specs: list[tuple[_Channel, np.ndarray, np.ndarray]],
-    ) -> None:
-        """Append the flattened messages, cutting chunks exactly where :meth:`write` would."""
-        n_topics = len(specs)
+        self, layout: BlockLayout, rows: np.ndarray, log: NDArray[np.uint64],
+        triples: NDArray[np.uint64], r0: int, r1: int,
+    ) -> None:  # fmt: skip
+        """Append the messages of rows r0 .. r1-1 (``triples``: ``layout.triples(log)``, whose
+        offsets are changed into the chunk's), cutting chunks exactly where :meth:`write` would.
+
+        Message m is topic t = m % T of row r = m // T; it spans bytes [r R + S[t], r R + E[t])
+        of the rows (R the row size, E the ends of the records in a row, S their starts), so
+        the cuts by size and by duration are found with a bisection in one row."""
+        channels = layout.channels
+        n_topics, row_size = len(channels), layout.size
+        rec_ends, rec_starts = layout.rec_ends, layout.rec_starts
         flat = rows.view(np.uint8).reshape(-1)
-        starts = np.concatenate([[0], ends[:-1]])
-        logs = np.repeat(log, n_topics)
-        cids = np.tile(np.array([ch.id for ch, _, _ in specs], dtype=np.uint64), log.shape[0])
-        n_msgs = ends.shape[0]
-        j = 0
+        n_msgs = r1 * n_topics
+        j = r0 * n_topics
+        last_log = int(log[r1 - 1])
         while j < n_msgs and not self._closed:
-            if len(self._buf) != self._committed:
+            if self._idx and self._idx[-1] >= self._committed:
                 self._drop_uncommitted()
             base = self._committed
-            chunk_start = min(self._chunk_start, int(logs[j]))
-            # the first message after which write() would flush: by size, by duration
-            j_size = int(np.searchsorted(ends, starts[j] + (self._chunk_size - base), "left"))
+            r, t = divmod(j, n_topics)
+            first = r * row_size + rec_starts[t]
+            chunk_start = min(self._chunk_start, int(log[r]))
+            # the first message after which write() would flush: by size (its end reaches
+            # first + the room left in the chunk), by duration (its log time reaches limit)
+            reach = first + self._chunk_size - base
+            r_size = max(reach - 1, 0) // row_size
+            j_size = r_size * n_topics + bisect.bisect_left(rec_ends, reach - r_size * row_size)
             limit = chunk_start + self._chunk_duration
-            j_time = int(np.searchsorted(logs, limit, "left")) if limit < _MAX_TIME else n_msgs
+            if limit <= last_log:  # (the rows' log times are non-decreasing)
+                j_time = int(log.searchsorted(np.uint64(limit))) * n_topics
+            else:
+                j_time = n_msgs
             cut = max(j, min(j_size, j_time))
             last = min(cut, n_msgs - 1)
-            triples = np.empty((last + 1 - j, 3), dtype=np.uint64)
-            triples[:, 0] = cids[j : last + 1]
-            triples[:, 1] = logs[j : last + 1]
-            triples[:, 2] = base + starts[j : last + 1] - starts[j]
-            self._buf += memoryview(flat[starts[j] : ends[last]])
-            self._idx.frombytes(triples.tobytes())
-            self._committed = base + int(ends[last] - starts[j])
-            for t, (ch, _, _) in enumerate(specs):  # messages of topic t among j..last
+            r_last, t_last = divmod(last, n_topics)
+            end = r_last * row_size + rec_ends[t_last]
+            piece = triples[j : last + 1]  # now the chunk index entries of j .. last
+            piece[:, 2] -= first
+            piece[:, 2] += base
+            at = CHUNK_OPENING + base
+            self._buf[at : at + end - first] = memoryview(flat[first:end])
+            self._reuse_buf = True
+            self._idx.frombytes(memoryview(piece).cast("B"))
+            self._committed = base + end - first
+            for t, ch in enumerate(channels):  # messages of topic t among j..last
                 n_t = (last - t) // n_topics - (j - 1 - t) // n_topics
                 ch.seq = (ch.seq + n_t) & 0xFFFFFFFF
             self._chunk_start = chunk_start
-            self._chunk_end = max(self._chunk_end, int(logs[last]))
+            self._chunk_end = max(self._chunk_end, int(log[r_last]))
             if cut <= last:
                 self._flush_chunk()
             j = last + 1
@@ -955,23 +1221,35 @@ class BagWriter:
         try:
             if self._file.closed:  # a signal handler's close() ran just before the flag was set
                 return
-            if len(self._buf) != self._committed:
+            if self._idx and self._idx[-1] >= self._committed:
                 self._drop_uncommitted()
             if self._committed == 0:
                 return
             triples = np.frombuffer(self._idx, dtype=np.uint64).reshape(-1, 3)
-            indexes: dict[int, bytes] = {}
+            cids = triples[:, 0].astype(np.uint16)  # channel ids are 1..65535
+            per_channel = np.bincount(cids)
+            order = np.argsort(cids, kind="stable")  # by channel, in file order
+            # the (log time, offset) pairs of triples, as 16-byte items, in that order
+            pairs = np.take(
+                np.ndarray(cids.shape, dtype="V16", buffer=self._idx, offset=8, strides=(24,)),
+                order,
+            ).view(np.uint64).reshape(-1, 2)  # fmt: skip
+            del triples  # (a view of _idx)
+            indexes: dict[int, np.ndarray] = {}
             counts: list[tuple[_Channel, int]] = []
-            for ch in self._channels:
-                pairs = triples[triples[:, 0] == ch.id, 1:]
-                if pairs.shape[0]:
-                    indexes[ch.id] = pairs.tobytes()
-                    counts.append((ch, pairs.shape[0]))
-            del triples
-            self._file.write_chunk(self._buf, self._chunk_start, self._chunk_end, indexes)
+            pos = 0
+            for cid in np.flatnonzero(per_channel).tolist():
+                n = int(per_channel[cid])
+                indexes[cid] = pairs[pos : pos + n]
+                counts.append((self._channels[cid - 1], n))
+                pos += n
+            self._file.write_chunk_buffer(
+                self._buf, self._committed, self._chunk_start, self._chunk_end, indexes
+            )
             for ch, n in counts:  # on disk now
                 ch.count += n
-            self._buf = bytearray()
+            if not self._reuse_buf or len(self._buf) > 2 * self._chunk_size + 65536:
+                self._buf = bytearray(CHUNK_OPENING)  # (message by message: grown by appends)
             self._idx = array("Q")
             self._committed = 0
             self._chunk_start, self._chunk_end = _MAX_TIME, 0
@@ -1065,7 +1343,7 @@ class BagWriter:
         dropped; every later write raises the returned error again."""
         lost = len(self._idx) // 3
         self.lost_messages += lost
-        self._buf = bytearray()
+        self._buf = bytearray(CHUNK_OPENING)
         self._idx = array("Q")
         self._committed = 0
         self._chunk_start, self._chunk_end = _MAX_TIME, 0

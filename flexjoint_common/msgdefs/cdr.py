@@ -32,6 +32,7 @@ __all__ = [
     "ENCAPSULATION",
     "FAST_TYPES",
     "CdrError",
+    "MessageLayout",
     "decode_block",
     "encode_clock",
     "encode_clock_block",
@@ -46,7 +47,9 @@ __all__ = [
     "encode_string",
     "encode_wrench_stamped",
     "encode_wrench_stamped_block",
+    "message_layout",
     "split_stamp",
+    "split_stamps",
 ]
 
 ENCAPSULATION = b"\x00\x01\x00\x00"  # CDR_LE, options 0
@@ -81,15 +84,24 @@ _NP = {"i": "<i4", "I": "<u4", "d": "<f8"}
 _SIZE = {"i": 4, "I": 4, "d": 8}
 
 
-@dataclass(frozen=True, slots=True)
-class _Layout:
-    """One message layout: the struct to pack it, the same layout as a numpy dtype, constants."""
+@dataclass(frozen=True, slots=True, eq=False)
+class MessageLayout:
+    """One message layout: the struct to pack it, the same layout as a numpy dtype, constants.
+
+    ``dtype`` names the message's fields at their byte offsets (``sec``, ``nanosec`` of the
+    header stamp; JointState ``position``, ``velocity``, ``effort`` (those not empty);
+    WrenchStamped ``values`` (force then torque), PointStamped ``values`` (the point); Float64
+    ``data``; Clock ``sec``, ``nanosec``), ``template`` is a message holding the constants (zero
+    elsewhere): copying the template and then setting those fields gives the exact CDR, which
+    is how the ``*_block`` encoders and :func:`message_layout`'s users fill many messages.
+    """
 
     struct: struct.Struct
     dtype: np.dtype
     consts: tuple[tuple[str, Any], ...]  # fields that are the same in every message
     blobs: tuple[bytes, ...]  # the constant byte strings, in struct order
     padding: frozenset[int]  # byte offsets (in the message) of alignment padding inside blobs
+    template: NDArray[np.uint8]  # one message: the constants, zero elsewhere (read-only)
 
     @property
     def size(self) -> int:
@@ -115,13 +127,17 @@ class _Builder:
             self.fmt.append(f"{pad}x")
             self.offset += pad
 
-    def prim(self, name: str, code: str, count: int = 1, const: Any = None) -> None:
+    def prim(
+        self, name: str, code: str, count: int = 1, const: Any = None, array: bool = False
+    ) -> None:
+        """A primitive field, or ``count`` of them; ``array``: an (N, count) column even for a
+        single element (the elements of a sequence)."""
         if count == 0:
             return
         self._align(_SIZE[code])
         self.fmt.append(f"{count}{code}" if count > 1 else code)
         self.names.append(name)
-        self.formats.append(_NP[code] if count == 1 else (_NP[code], (count,)))
+        self.formats.append((_NP[code], (count,)) if count > 1 or array else _NP[code])
         self.offsets.append(self.offset + 4)
         if const is not None:
             self.consts.append((name, const))
@@ -142,7 +158,7 @@ class _Builder:
         self.blobs.append(bytes(data))
         self.offset += len(data)
 
-    def build(self) -> _Layout:
+    def build(self) -> MessageLayout:
         st = struct.Struct("".join(self.fmt))
         dtype = np.dtype(
             {
@@ -152,7 +168,13 @@ class _Builder:
                 "itemsize": st.size,
             }
         )
-        return _Layout(st, dtype, tuple(self.consts), tuple(self.blobs), frozenset(self.padding))
+        row = np.zeros(1, dtype=dtype)
+        for field, value in self.consts:
+            row[field] = value
+        template = row.view(np.uint8).copy()
+        template.flags.writeable = False
+        consts, blobs = tuple(self.consts), tuple(self.blobs)
+        return MessageLayout(st, dtype, consts, blobs, frozenset(self.padding), template)
 
 
 def _cdr_string(text: Any, what: str) -> bytes:
@@ -190,7 +212,7 @@ def _header(b: _Builder, frame_id: Any) -> None:
     b.raw("frame_id", _strings_blob(b.offset, [(_cdr_string(frame_id, "header.frame_id"), False)]))
 
 
-def _cached(cache: dict, key: tuple, make: Callable[..., _Layout]) -> _Layout:
+def _cached(cache: dict, key: tuple, make: Callable[..., MessageLayout]) -> MessageLayout:
     layout = cache.get(key)
     if layout is None:
         if len(cache) >= _CACHE_LIMIT:
@@ -199,7 +221,9 @@ def _cached(cache: dict, key: tuple, make: Callable[..., _Layout]) -> _Layout:
     return layout
 
 
-def _joint_state_layout(frame_id: str, name: tuple, n_pos: int, n_vel: int, n_eff: int) -> _Layout:
+def _joint_state_layout(
+    frame_id: str, name: tuple, n_pos: int, n_vel: int, n_eff: int
+) -> MessageLayout:
     b = _Builder()
     _header(b, frame_id)
     items = [(struct.pack("<I", len(name)), True)]
@@ -207,20 +231,60 @@ def _joint_state_layout(frame_id: str, name: tuple, n_pos: int, n_vel: int, n_ef
     b.raw("name", _strings_blob(b.offset, items))
     for field, n in (("position", n_pos), ("velocity", n_vel), ("effort", n_eff)):
         b.prim(f"{field}_count", "I", const=n)
-        b.prim(field, "d", n)
+        b.prim(field, "d", n, array=True)
     return b.build()
 
 
-def _stamped_vectors_layout(frame_id: str, n_doubles: int) -> _Layout:
+def _stamped_vectors_layout(frame_id: str, n_doubles: int) -> MessageLayout:
     b = _Builder()
     _header(b, frame_id)
-    b.prim("values", "d", n_doubles)
+    b.prim("values", "d", n_doubles, array=True)
     return b.build()
 
 
-_JOINT_STATE_LAYOUTS: dict[tuple, _Layout] = {}
-_WRENCH_LAYOUTS: dict[tuple, _Layout] = {}
-_POINT_LAYOUTS: dict[tuple, _Layout] = {}
+_JOINT_STATE_LAYOUTS: dict[tuple, MessageLayout] = {}
+_WRENCH_LAYOUTS: dict[tuple, MessageLayout] = {}
+_POINT_LAYOUTS: dict[tuple, MessageLayout] = {}
+
+
+def _scalar_layout(fields: tuple[tuple[str, str], ...]) -> MessageLayout:
+    b = _Builder()
+    for name, code in fields:
+        b.prim(name, code)
+    return b.build()
+
+
+_FLOAT64_LAYOUT = _scalar_layout((("data", "d"),))
+_CLOCK_LAYOUT = _scalar_layout((("sec", "i"), ("nanosec", "I")))
+
+
+def message_layout(
+    type_name: str,
+    frame_id: str = "",
+    name: Sequence[str] = (),
+    n_position: int = 0,
+    n_velocity: int = 0,
+    n_effort: int = 0,
+) -> MessageLayout:
+    """The fixed layout of ``type_name``'s messages (JointState with this ``frame_id``,
+    joint ``name`` and array sizes; WrenchStamped, PointStamped with this ``frame_id``;
+    Float64; Clock): see :class:`MessageLayout`."""
+    if type_name == JOINT_STATE:
+        if isinstance(name, str):
+            raise CdrError("name: expected a sequence of str, got a single str")
+        key = (frame_id, tuple(name), n_position, n_velocity, n_effort)
+        return _cached(_JOINT_STATE_LAYOUTS, key, _joint_state_layout)
+    if type_name == WRENCH_STAMPED:
+        return _cached(_WRENCH_LAYOUTS, (frame_id, 6), _stamped_vectors_layout)
+    if type_name == POINT_STAMPED:
+        return _cached(_POINT_LAYOUTS, (frame_id, 3), _stamped_vectors_layout)
+    if type_name == FLOAT64:
+        return _FLOAT64_LAYOUT
+    if type_name == CLOCK:
+        return _CLOCK_LAYOUT
+    raise CdrError(f"{type_name} has no fixed layout")
+
+
 _FLOAT64 = struct.Struct("<4sd")
 _CLOCK = struct.Struct("<4siI")
 _STAMP = struct.Struct("<iI")
@@ -394,6 +458,12 @@ def _stamps(stamp_ns: ArrayLike, what: str) -> tuple[NDArray[np.int64], NDArray[
     return sec, nanosec
 
 
+def split_stamps(stamp_ns: ArrayLike) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """builtin_interfaces/Time ``(sec, nanosec)`` columns of (N,) integer nanoseconds (CdrError
+    outside the int32 seconds), for filling a :class:`MessageLayout`'s ``sec``, ``nanosec``."""
+    return _stamps(stamp_ns, "header.stamp")
+
+
 def _column(values: ArrayLike, n_rows: int, width: int | None, what: str) -> NDArray[np.float64]:
     arr = np.asarray(values, dtype=np.float64)
     if arr.ndim != 2 or arr.shape[0] != n_rows or (width is not None and arr.shape[1] != width):
@@ -402,10 +472,10 @@ def _column(values: ArrayLike, n_rows: int, width: int | None, what: str) -> NDA
     return arr
 
 
-def _fill(layout: _Layout, n_rows: int) -> np.ndarray:
-    rows = np.zeros(n_rows, dtype=layout.dtype)
-    for field, value in layout.consts:
-        rows[field] = value
+def _fill(layout: MessageLayout, n_rows: int) -> np.ndarray:
+    """N messages holding the layout's constants (zero elsewhere): one broadcast copy."""
+    rows = np.empty(n_rows, dtype=layout.dtype)
+    _as_bytes(rows)[...] = layout.template
     return rows
 
 
@@ -503,7 +573,7 @@ def _read_string(buf: bytes, off: int) -> tuple[str, int]:
     return buf[off + 4 : off + 3 + n].decode("utf-8"), off + 4 + n
 
 
-def _first_layout(type_name: str, first: bytes) -> tuple[_Layout, dict[str, Any]]:
+def _first_layout(type_name: str, first: bytes) -> tuple[MessageLayout, dict[str, Any]]:
     """The layout of ``first`` (one message) and its constant fields."""
     frame_id, off = ("", 0) if type_name in (FLOAT64, CLOCK) else _read_string(first, 12)
     if type_name == JOINT_STATE:
