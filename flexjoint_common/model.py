@@ -65,6 +65,10 @@ class ArmModel(ABC):
     def tip(self, q: Array) -> Array:
         """Tip position p(q) in the world frame, (2,) [m]."""
 
+    def tips(self, q_rows: Array) -> Array:
+        """:meth:`tip` of each row of ``q_rows`` (k, n): (k, 2)."""
+        return np.array([self.tip(q) for q in q_rows]).reshape(len(q_rows), 2)
+
     @abstractmethod
     def jac_tip(self, q: Array) -> Array:
         """Tip Jacobian ∂p/∂q, (2, n)."""
@@ -216,6 +220,12 @@ class TwoLinkArm(ArmModel):
                 self.l1 * math.sin(q[0]) + self.l2 * math.sin(q12),
             ]
         )
+
+    def tips(self, q_rows: Array) -> Array:
+        q_rows = np.ascontiguousarray(q_rows, dtype=float)
+        out = np.empty((q_rows.shape[0], 2))
+        _tips_two_link(self.l1, self.l2, q_rows, out)
+        return out
 
     def jac_tip(self, q: Array) -> Array:
         q12 = q[0] + q[1]
@@ -383,6 +393,15 @@ def _ik_jet_two_link(l1: float, l2: float, elbow: float, pj: Array, out: Array) 
     k1, k2 = b11 * x + b12 * y, b21 * x + b22 * y
     out[4][0], out[4][1] = k1, k2 - k1
     return _IK_OK
+
+
+@njit
+def _tips_two_link(l1: float, l2: float, q: Array, out: Array) -> None:
+    """:meth:`TwoLinkArm.tip` row by row (the same arithmetic)."""
+    for k in range(q.shape[0]):
+        q12 = q[k, 0] + q[k, 1]
+        out[k, 0] = l1 * math.cos(q[k, 0]) + l2 * math.cos(q12)
+        out[k, 1] = l1 * math.sin(q[k, 0]) + l2 * math.sin(q12)
 
 
 def _warm_up() -> None:

@@ -208,7 +208,8 @@ def simulate(
 
     ``sink`` (optional), e.g. a bag recorder, is bound to the per-sample arrays
     (``sink.bind(rows)``) and told ``sink.write_step(k, stamp_ns, phase_state, changed)`` once
-    row k is complete.
+    row k is complete, or ``sink.write_steps(k0, k1)`` once rows k0 … k1 − 1 are, none of them
+    changing the phase.
 
     ``compiled`` (default: when numba is enabled and the kernels cover the model): the samples
     on which the phase machine changes nothing run in :func:`.compiled_loop.run_samples`, the
@@ -262,8 +263,7 @@ def simulate(
             done = reason in (compiled_loop.DONE, compiled_loop.NON_FINITE)
             if sink is not None:
                 sink.saturated = loop.saturated
-                for j in range(k, k_stop + 1 if done else k_stop):
-                    sink.write_step(j, int(stamp_a[j]), None, False)
+                sink.write_steps(k, k_stop + 1 if done else k_stop)
             if k_stop > k:
                 loop.resync(k_stop, rows, held)
                 k = k_stop
@@ -300,8 +300,7 @@ def simulate(
         _progress(1.0, duration, duration)
         sys.stderr.write("\n")
     last = k + 1
-    tip = loop.plant.model.tip
-    rec["tip"][:last] = [tip(qk) for qk in q_a[:last]]
+    rec["tip"][:last] = loop.plant.model.tips(q_a[:last])
     out = {key: val[:last] for key, val in rec.items()}
     return RunResult(
         t=t_arr[:last],
