@@ -21,13 +21,15 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 venv: $(STAMP)
 
 # Re-run whenever the pins or the packaging change (new console scripts need a reinstall); the
-# last step compiles the numba kernels into their on-disk cache (flexjoint_common/jit.py), so that
-# no node or test pays the compilation at start-up.
+# last steps write the bytecode (imports read it even where PYTHONDONTWRITEBYTECODE=1 keeps them
+# from writing it: 0.1 s of every start-up) and compile the numba kernels into their on-disk cache
+# (flexjoint_common/jit.py), so that no node or test pays the compilation at start-up.
 $(STAMP): requirements.txt setup.py setup.cfg package.xml pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --disable-pip-version-check pip==$(PIP_VERSION)
 	$(PY) -m pip install --quiet --disable-pip-version-check -r requirements.txt
 	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
+	$(PY) -m compileall -q flexjoint_common flexjoint_sim flexjoint_control
 	$(PY) -m flexjoint_common.jit
 	touch $(STAMP)
 
