@@ -206,7 +206,19 @@ def test_realtime_bringup_records_every_message_and_advances_phases(tmp_path, ro
     assert res.summary["log_clock"] == "system"
     arm = res.summary["last_diagnostics"]["arm"]
     assert arm["state"] == "running", arm
-    assert res.controller_final["phase_disagreements"] == 0
+    # same samples, same decisions: the replica agrees with the supervisor when the controller
+    # answered every sample of the task; a loaded machine makes it skip some (keep-last 1: it
+    # answers the newest), and a phase change detected on a skipped sample is then seen one
+    # sample later, which the controller counts and logs (its docstring)
+    answered = set(c["mc"]["stamp_ns"].tolist())
+    last = max(answered)  # the recording may end between a sample and its answer
+    task = {s for s in np.unique(st).tolist() if origin <= s <= last}
+    skipped = len(task - answered)
+    disagreements = res.controller_final["phase_disagreements"]
+    if skipped == 0:
+        assert disagreements == 0
+    else:
+        assert disagreements <= 2 * len(c["phases"]), (skipped, disagreements)
 
 
 def test_bringup_with_an_external_arm(tmp_path, ros_domain_id):
