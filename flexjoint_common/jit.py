@@ -34,12 +34,20 @@ if MODE not in ("auto", "0", "1"):
 def _load_numba() -> Any:
     if MODE == "0":
         return None
+    # numba reports compiled lines to coverage.py when that is importable (46 ms to import):
+    # unless coverage is already running (then it is imported), it is not, for this process
+    blocked = "coverage" not in sys.modules
+    if blocked:
+        sys.modules["coverage"] = None  # type: ignore[assignment]  # import -> ImportError
     try:
         import numba
     except ImportError:
         if MODE == "1":
             raise
         return None
+    finally:
+        if blocked and sys.modules.get("coverage", 0) is None:
+            del sys.modules["coverage"]
     _skip_blas_probe()
     return numba
 

@@ -50,11 +50,18 @@ def _run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
+class _NoBagError(Exception):
+    """Never raised: what ``_run`` catches instead of BagError without a bag (the bag modules,
+    30-40 ms of imports, stay unloaded)."""
+
+
 def _run(args: argparse.Namespace) -> int:
-    from .bag import BagError
-    from .recording import BagSink
     from .runner import load_run_config, simulate
 
+    BagError: type[Exception] = _NoBagError
+    if not args.no_bag:
+        from .bag import BagError
+        from .recording import BagSink
     if args.duration <= 0:
         raise ConfigError("--duration", f"must be > 0, got {args.duration:g}")
     cfg = load_run_config(_resolve_config(args))

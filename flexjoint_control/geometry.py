@@ -254,9 +254,13 @@ class Polygon:
             On a bad jet or tol, or if Φ is empty.
         """
         J = as_jet(p_jet, "p_jet", d=2)
+        active = self.tight_set(float(J[0, 0]), float(J[0, 1]), tol)
+        return self._project_on(J, active), active
+
+    def tight_set(self, px: float, py: float, tol: float = 1e-12) -> tuple[int, ...]:
+        """The tight set of :meth:`project` at the point (px, py), without the jet."""
         if not (tol >= 0.0 and math.isfinite(tol)):
             raise ValueError(f"project: tol must be finite and >= 0, got {tol}")
-        px, py = float(J[0, 0]), float(J[0, 1])
         x = self._closest_point(px, py, tol)
         if x is None:
             raise ValueError(
@@ -264,12 +268,11 @@ class Polygon:
                 f"offsets {self.offsets.tolist()})"
             )
         xx, xy = x
-        active = tuple(
+        return tuple(
             i
             for i, ((a, b), o) in enumerate(zip(self._n, self._o, strict=True))
             if abs(a * xx + b * xy + o) <= tol
         )
-        return self._project_on(J, active), active
 
     # -- internals -------------------------------------------------------------------------
 

@@ -205,7 +205,9 @@ class TaskPlan:
         return self.polygon.project_on_valid(self.nominal(t), S)
 
     def tight_set(self, t: float) -> tuple[int, ...]:
-        return self.polygon.project(self.nominal(t)[:1], tol=1e-12)[1]
+        """The tight set of the nominal's projection at t (the schedule scans it)."""
+        p = self.circle.jet(t, 0)
+        return self.polygon.tight_set(float(p[0, 0]), float(p[0, 1]), tol=1e-12)
 
     def joint_jet(self, p_jet: Array) -> Array:
         """Joint jet (5, n) of a tip jet by inverse kinematics on the initial elbow branch."""
