@@ -137,16 +137,8 @@ def test_kernel_equals_generic_more_and_redundant_constraints() -> None:
     """Four planes near the corner, one of them a duplicate of the floor: the kernel hands
     three or more active rows, and the singular 2 × 2 Delassus matrix of the duplicate, to the
     generic solver (same result)."""
-    base = variant()
-    s = 1.0 / math.sqrt(2.0)
-    cons = HalfPlaneSet(
-        names=("floor", "wall", "slant", "floor_b"),
-        normals=np.array([[0.0, 1.0], [-1.0, 0.0], [-s, s], [0.0, 1.0]]),
-        offsets=np.array([0.0, 0.7, 0.7 * s, 0.0]),
-        restitution=np.array([0.0, 0.2, 0.0, 0.0]),
-    )
-    fast = Plant(base.model, cons, base.integrator)
-    generic = Plant(base.model, cons, base.integrator, fast=False)
+    fast = four_planes(variant())
+    generic = Plant(fast.model, fast.constraints, fast.integrator, fast=False)
     assert fast.kernel is not None
     rng = np.random.default_rng(SEED + 1)
     many = 0
