@@ -300,7 +300,14 @@ def bringup(
     if bag.exists():
         raise ConfigError("--bag", f"{bag} already exists")
     log_dir = bag.with_name(bag.name + ".log")
-    log_dir.mkdir(parents=True, exist_ok=True)
+    if log_dir.exists() and not log_dir.is_dir():
+        raise ConfigError("--bag", f"the nodes' log directory {log_dir} exists and is not a "
+                          "directory (choose another bag name)")  # fmt: skip
+    try:
+        log_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError("--bag", f"cannot create the nodes' log directory {log_dir}: "
+                          f"{exc.strerror}") from None  # fmt: skip
     env = dict(os.environ)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = discovery_range.upper()
     env.pop("ROS_LOCALHOST_ONLY", None)  # deprecated; conflicts with the range

@@ -285,3 +285,17 @@ def test_supervisor_finalizes_the_bag_on_sigterm(tmp_path, ros_domain_id):
     assert reader.complete and set(reader.topics) == {"/" + t.lstrip("/") for t in TOPIC_TYPES}
     summary = json.loads((tmp_path / "bag" / "supervisor.json").read_text())
     assert summary["origin_ns"] is None and summary["recorded"]["joint_states"] == 0
+
+
+def test_bringup_log_path_taken_by_a_file_is_a_clear_error(tmp_path):
+    """The nodes log to BAG.log/: a file there is a configuration error (exit 2), not a
+    traceback, and nothing is started."""
+    (tmp_path / "b.log").write_text("not a directory")
+    proc = subprocess.run(
+        [sys.executable, "-m", "flexjoint_control.cli", "bringup", "--duration", "1", "--bag",
+         str(tmp_path / "b")],
+        cwd=ROOT, capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert "log directory" in proc.stderr and "Traceback" not in proc.stderr
+    assert not (tmp_path / "b").exists()
