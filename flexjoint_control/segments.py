@@ -3,7 +3,7 @@
 :class:`~.supervisor.PhaseMachine` builds a segment at each phase change (a blend, a face, a
 frame of special coordinates); every sample then evaluates the segment's task-space jets p_d
 and, on an impact phase, p_d* (Section 3.3). :func:`segment_jets` is that evaluation on plain
-arrays, so that the phase machine and the compiled closed loop (:mod:`.fast_loop`) run the same
+arrays, so that the phase machine and the compiled closed loop (:mod:`.compiled_loop`) run the same
 code: the nominal circle (:func:`~.geometry.circle_jet`), its projection on a face
 (:func:`~.geometry.project_on_faces`), the degree-7 blends (:func:`~.blends.blend_jet`) and the
 special coordinates X = T p + c of the set being reached (:func:`~.task.frame_to_p`).
