@@ -145,24 +145,18 @@ class Loop:
             return None
         plan = self.plan
         return (
-            *self.plant.kernel.compiled_arguments, self.held(), self.limit,
+            *self.plant.kernel.compiled_arguments, self.plant.contact_bits(self.state.contact),
+            self.limit,
             *self.controller.kernel.compiled_arguments,
             type(self.controller) is RigidController, compiled_loop.LAW_CODES[num.law],
             num.force_set, plan.circle_data, plan.polygon.data, *num.segment, plan.model.l1,
             plan.model.l2, float(plan.elbow), *num.lambda_args, *num.guards, num.phase_index,
         )  # fmt: skip
 
-    def held(self) -> int:
-        """The plant state's contact memory as the kernel's bit mask."""
-        c = self.state.contact
-        return 0 if c is None else sum(1 << i for i, b in enumerate(c.tolist()) if b)
-
     def resync(self, k: int, rows: dict[str, Any], held: int) -> None:
         """State and sample k from row k of the run's arrays (after compiled samples)."""
-        m = self.plant.constraints.m
         t = float(rows["t"][k])
-        contact = np.array([(held >> i) & 1 == 1 for i in range(m)], dtype=bool)
-        contact.setflags(write=False)
+        contact = self.plant.contact_memory(held)
 
         def row(key: str) -> Array:
             a = rows[key][k].copy()

@@ -456,9 +456,9 @@ class PhaseMachine:
         if mode == LAMBDA_STEADY:  # ν_p on the active set, read-only arrays shared by samples
             steady = self._steady_targets.get(self.active)
             if steady is None:
-                lam, zero = np.zeros(m), np.zeros(m)
-                for i in self.active:
-                    lam[i] = self.nu_p[i]
+                lam, zero = np.empty(m), np.empty(m)
+                lambda_targets(mode, _indices(self.active), self.nu_p, t, t0, t1, lam0, removed,
+                               self.C_2_or_nan, lam, zero, np.empty(m))  # fmt: skip
                 lam.setflags(write=False)
                 zero.setflags(write=False)
                 steady = self._steady_targets[self.active] = (lam, zero, zero)

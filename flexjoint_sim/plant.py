@@ -205,12 +205,7 @@ class Plant:
             w1, w2 = np.asarray(state.dtheta, dtype=float).tolist()
             t = float(state.t)
         memory = state.contact
-        if memory is None:
-            held = 0
-        else:  # the plant's own cached masks map straight to their bits
-            held = self._mask_bits.get(id(memory))
-            if held is None:
-                held = self._bits_of(memory)
+        held = 0 if memory is None else self.contact_bits(memory)
         (nq1, nq2, nv1, nv2, nt1, nt2, nw1, nw2, impulse, mask, lcp, contact) = kernel.step(
             q1, q2, v1, v2, t1, t2, w1, w2, u1, u2, brake, held
         )
@@ -372,6 +367,17 @@ class Plant:
         mask = np.array([(bits >> i) & 1 == 1 for i in range(self.m)], dtype=bool)
         mask.setflags(write=False)
         return mask
+
+    # -- contact memory as the kernel's bit mask (callers that run the kernel themselves) ------
+    def contact_bits(self, contact: Any) -> int:
+        """``PlantState.contact`` as the kernel's bit mask (bit i: constraint i held); the
+        plant's own cached masks map straight to their bits."""
+        bits = self._mask_bits.get(id(contact))
+        return self._bits_of(contact) if bits is None else bits
+
+    def contact_memory(self, bits: int) -> NDArray[np.bool_]:
+        """The read-only ``PlantState.contact`` of a bit mask (the plant's cached one)."""
+        return self._masks[bits] if self._masks else self._mask(bits)
 
 
 def _overflow(t: float, u: tuple[float, ...]) -> ValueError:
