@@ -29,7 +29,7 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml pyproject.toml
 	$(PY) -m pip install --quiet --disable-pip-version-check pip==$(PIP_VERSION)
 	$(PY) -m pip install --quiet --disable-pip-version-check -r requirements.txt
 	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
-	$(PY) -m compileall -q flexjoint_common flexjoint_sim flexjoint_control
+	$(PY) -m compileall -q flexjoint_common flexjoint_bag flexjoint_sim flexjoint_control flexjoint_tools
 	$(PY) -m flexjoint_common.jit
 	touch $(STAMP)
 

@@ -1,4 +1,5 @@
-"""ament_python package `flexjoint`: flexjoint_common, flexjoint_sim, flexjoint_control."""
+"""ament_python package `flexjoint`: the packages flexjoint_common, flexjoint_bag, flexjoint_sim,
+flexjoint_control and flexjoint_tools."""
 
 from glob import glob
 
@@ -25,11 +26,11 @@ setup(
     tests_require=["pytest"],
     entry_points={
         "console_scripts": [
-            "flexjoint = flexjoint_control.cli:main",
+            "flexjoint = flexjoint_tools.cli:main",
             "simulator = flexjoint_sim.nodes.simulator:main",
             "controller = flexjoint_control.nodes.controller:main",
             "supervisor = flexjoint_control.nodes.supervisor:main",
-            "replay = flexjoint_control.nodes.replay:main",
+            "replay = flexjoint_tools.nodes.replay:main",
         ],
     },
 )

@@ -25,9 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
+from flexjoint_bag import BagReader, BagWriter
+from flexjoint_common import contract
 from flexjoint_common.msgdefs import cdr
-from flexjoint_control.bag import CONTRACT_TOPICS, BagReader, BagWriter
-from flexjoint_control.recording import BLOCK, BagSink
+from flexjoint_control.headless.recording import BLOCK, BagSink
 
 clock = time.thread_time
 TOPICS = ("joint_states", "motor_states", "constraint_states", "contact_wrench", "/clock",
@@ -38,7 +39,7 @@ NAMES, CONSTRAINTS = ("joint1", "joint2"), ("floor", "wall")
 def writer(path: Path) -> BagWriter:
     w = BagWriter(path)
     for topic in TOPICS:
-        w.create_topic(topic, CONTRACT_TOPICS[topic])
+        w.create_topic(topic, contract.TOPIC_TYPES[topic])
     return w
 
 

@@ -5,7 +5,7 @@ run of ``config/paper.yaml``), grouped by the law of the Reference: U_nc (free),
 sets of size 0 (approach before the first impact), 1 (floor or wall) and 2 (the corner), and
 U_t (impacts). Each group is timed for the flexible controller (4)–(6) and for the rigid
 Slotine–Li baseline, on the generic numpy path (``fast=False``) and on the plain-float kernel
-:mod:`flexjoint_control.kernel_two_link` both ways: compiled by numba (this process) and
+:mod:`flexjoint_control.law.law_two_link` both ways: compiled by numba (this process) and
 interpreted (the same inputs, timed by this script re-run in a subprocess with
 ``FLEXJOINT_JIT=0``). The kernel's first call, which compiles it or loads it from numba's disk
 cache, is timed apart, before anything else runs it. Times are the thread's CPU time, so that
@@ -34,10 +34,10 @@ from flexjoint_common.config import default_config_path
 from flexjoint_common.constraints import HalfPlaneSet
 from flexjoint_common.model import build_model
 from flexjoint_common.sample import Sample
-from flexjoint_control import kernel_two_link
-from flexjoint_control.controller import FlexibleController, RigidController
-from flexjoint_control.reference import Law, Reference
-from flexjoint_control.runner import load_run_config, trace
+from flexjoint_control.headless.runner import load_run_config, trace
+from flexjoint_control.law import law_two_link as kernel_two_link
+from flexjoint_control.law.controllers import FlexibleController, RigidController
+from flexjoint_control.law.signals import Law, Reference
 
 clock = time.thread_time
 CASES = ("U_nc", "U_c |S|=0", "U_c |S|=1", "U_c |S|=2", "U_t")

@@ -39,8 +39,8 @@ def _node(name: str) -> tuple[Any, Any, Any]:
     import rclpy
     from rclpy.experimental import EventsExecutor
 
-    from flexjoint_common.ros_env import apply_defaults
-    from flexjoint_common.ros_io import contract_qos
+    from flexjoint_common.ros.env import apply_defaults
+    from flexjoint_common.ros.io import contract_qos
 
     apply_defaults()  # as the nodes: synchronous publication unless the environment says
     rclpy.init()
@@ -84,7 +84,7 @@ def drive(k: int, recorders: int, steps: int) -> dict[str, float]:
     """Lockstep steps/s, then paced 1 kHz round-trip latencies; CPU per step of each process."""
     from sensor_msgs.msg import JointState
 
-    from flexjoint_common.ros_io import command_to_cdr
+    from flexjoint_common.ros.io import command_to_cdr
 
     args = [sys.executable, __file__, "--role"]
     procs = [subprocess.Popen([*args, "echo", "--k", str(k)], stdout=subprocess.PIPE, text=True)]
@@ -169,7 +169,7 @@ def main() -> int:
     domain, _lock = claim_domain()
     os.environ["ROS_DOMAIN_ID"] = str(domain)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    from flexjoint_common.ros_env import apply_defaults
+    from flexjoint_common.ros.env import apply_defaults
 
     mode = apply_defaults()["RMW_FASTRTPS_PUBLICATION_MODE"]
     print(f"ROS_DOMAIN_ID {domain}, RMW_FASTRTPS_PUBLICATION_MODE {mode}, load average "

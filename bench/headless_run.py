@@ -28,7 +28,7 @@ GOAL_WALL = 1.5  # s, the performance issue's goal for the 60 s run
 
 def _command(args: list[str], env: dict[str, str]) -> float:
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "flexjoint_control.cli", "run", "--quiet", *args],
+    subprocess.run([sys.executable, "-m", "flexjoint_tools.cli", "run", "--quiet", *args],
                    check=True, stdout=subprocess.DEVNULL, env=env)  # fmt: skip
     return time.perf_counter() - t0
 
@@ -56,7 +56,7 @@ def main() -> None:
                                                 interpreted_env))  # fmt: skip
             walls["interp_no_bag"].append(_command(["--duration", d, "--no-bag"],
                                                    interpreted_env))  # fmt: skip
-    from flexjoint_control.runner import load_run_config, simulate
+    from flexjoint_control.headless.runner import load_run_config, simulate
 
     cfg = load_run_config(Path(__file__).resolve().parents[1] / "config" / "paper.yaml")
     simulate(cfg, 1.0)  # first calls (cache loads) out of the timing

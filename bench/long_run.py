@@ -58,7 +58,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         bag = Path(tmp) / "long"
         proc = subprocess.Popen(
-            [sys.executable, "-m", "flexjoint_control.cli", "bringup", "--mode", "realtime",
+            [sys.executable, "-m", "flexjoint_tools.cli", "bringup", "--mode", "realtime",
              "--duration", str(args.duration), "--bag", str(bag)],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
         )
@@ -72,7 +72,7 @@ def main() -> None:
                     samples[name].append((now, rss))
             time.sleep(args.period)
         output = proc.stdout.read() if proc.stdout else ""
-        from flexjoint_control.bag import BagReader
+        from flexjoint_bag import BagReader
 
         complete = BagReader(bag).complete if bag.exists() else False
     print(f"realtime bring-up, {args.duration:g} s with recording; exit {proc.returncode}; "

@@ -10,7 +10,7 @@ Also prints the kernel alone (plain floats, no array wrapping) to show where the
 the cost of ``Plant.sample`` (the contract outputs the simulator publishes after every step).
 Times are the thread's CPU time, so that other processes on a shared machine inflate them less.
 
-The fast path is one source (:mod:`flexjoint_sim.kernel_two_link`, :mod:`flexjoint_common.jit`):
+The fast path is one source (:mod:`flexjoint_sim.step_two_link`, :mod:`flexjoint_common.jit`):
 this process times it compiled, then runs itself again with ``FLEXJOINT_JIT=0`` (``--child``)
 for the interpreted figures; the first ``Plant.step`` and ``Plant.sample`` of each process are
 timed apart (numba compiles there, or loads the compiled code from its cache). Without numba
@@ -127,8 +127,7 @@ def time_sample(plant: Plant, state: PlantState, U: np.ndarray, repeats: int, n:
 def first_calls(fast: Plant) -> dict[str, float | str]:
     """Seconds of this process's first ``Plant.step`` and ``Plant.sample`` (numba compiles the
     kernel there, or loads it from its cache), and which of the two it did."""
-    from flexjoint_sim import kernel_two_link
-
+    from flexjoint_sim import step_two_link as kernel_two_link
     state, U = corner_equilibrium(fast)
     t0 = time.perf_counter()
     result = fast.step(state, U)

@@ -34,8 +34,8 @@ from typing import Any
 import numpy as np
 from _domains import claim_domain  # bench/ is on sys.path when run as a script
 
-from flexjoint_control.bag import BagReader
-from flexjoint_control.bringup import BringupResult, bringup
+from flexjoint_bag import BagReader
+from flexjoint_tools.bringup import BringupResult, bringup
 
 ROOT = Path(__file__).resolve().parents[1]
 H_NS = 1_000_000

@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from flexjoint_common.config import default_config_path
-from flexjoint_control.overrides import apply_overrides
-from flexjoint_control.runner import PHASES, load_run_config, simulate
+from flexjoint_common.overrides import apply_overrides
+from flexjoint_control.headless.runner import PHASES, load_run_config, simulate
 
 
 def main() -> None:

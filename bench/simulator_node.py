@@ -27,8 +27,8 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.experimental import EventsExecutor
 from sensor_msgs.msg import JointState
 
-from flexjoint_common.ros_env import apply_defaults
-from flexjoint_common.ros_io import (
+from flexjoint_common.ros.env import apply_defaults
+from flexjoint_common.ros.io import (
     CommandMessage,
     contract_qos,
     stamp_ns_of,
@@ -52,7 +52,7 @@ def run(params: list[str], seconds: float, echo: bool = True) -> dict[str, str]:
     log = tempfile.TemporaryFile(mode="w+")
     sim = subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, text=True)
     ctx = rclpy.Context()
-    apply_defaults()  # the echo controller publishes as the nodes do (flexjoint_common.ros_env)
+    apply_defaults()  # the echo controller publishes as the nodes do (flexjoint_common.ros.env)
     rclpy.init(context=ctx)
     node = rclpy.create_node("bench_echo", context=ctx)
     qos = contract_qos()

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .schema import ConfigError, build_section, param, read_param_file
+from flexjoint_common.schema import ConfigError, build_section, param, read_param_file
 
 __all__ = [
     "KNOWN_SECTIONS",

@@ -11,8 +11,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from .config import ConstraintSetParams
-from .model import ArmModel
+from flexjoint_common.config import ConstraintSetParams
+from flexjoint_common.model import ArmModel
 
 __all__ = ["HalfPlaneSet"]
 

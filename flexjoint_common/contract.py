@@ -9,6 +9,7 @@ from __future__ import annotations
 __all__ = [
     "ARM_DIAGNOSTIC_NAME",
     "ARM_STATES",
+    "ARM_TOPICS",
     "CLOCK",
     "CONSTRAINT_STATES",
     "CONTACT_WRENCH",
@@ -33,6 +34,7 @@ __all__ = [
     "RUNNING",
     "TASK_PHASE",
     "TASK_PHASE_DEPTH",
+    "TOPIC_TYPES",
     "WAITING",
     "WORLD_FRAME",
 ]
@@ -60,6 +62,27 @@ TASK_PHASE = "task_phase"
 
 #: Frame of contact_wrench, ee_reference, ee_nominal.
 WORLD_FRAME = "world"
+
+# --- message types (the one topic -> type table) ---------------------------------------------
+_JOINT_STATE = "sensor_msgs/msg/JointState"
+#: Every contract topic and its ROS 2 message type (rosbag2's ``pkg/msg/Name`` spelling).
+TOPIC_TYPES: dict[str, str] = {
+    JOINT_STATES: _JOINT_STATE,
+    MOTOR_STATES: _JOINT_STATE,
+    CONSTRAINT_STATES: _JOINT_STATE,
+    CONTACT_WRENCH: "geometry_msgs/msg/WrenchStamped",
+    CLOCK: "rosgraph_msgs/msg/Clock",
+    DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",
+    MOTOR_COMMAND: _JOINT_STATE,
+    LYAPUNOV: "std_msgs/msg/Float64",
+    EE_REFERENCE: "geometry_msgs/msg/PointStamped",
+    EE_NOMINAL: "geometry_msgs/msg/PointStamped",
+    TASK_PHASE: "std_msgs/msg/String",
+}
+#: What the arm publishes at each step, and the command it takes (a torque replay's topics).
+ARM_TOPICS: tuple[str, ...] = (
+    JOINT_STATES, MOTOR_STATES, CONSTRAINT_STATES, CONTACT_WRENCH, CLOCK, MOTOR_COMMAND
+)
 
 # --- QoS ---------------------------------------------------------------------------------------
 QOS_RELIABILITY_PARAM = "qos_reliability"

@@ -1,6 +1,6 @@
 """Optional compilation of the plain-float kernels with numba (one source, two ways to run it).
 
-The kernels (:mod:`flexjoint_sim.kernel_two_link`, :mod:`flexjoint_control.kernel_two_link`, the
+The kernels (:mod:`flexjoint_sim.step_two_link`, :mod:`flexjoint_control.law.law_two_link`, the
 closed-form jets of :mod:`flexjoint_common.model`) are written as module-level functions on floats,
 tuples and small numpy arrays, a subset of Python that numba compiles. :func:`njit` compiles such
 a function when numba is installed, and returns it unchanged otherwise: the same source runs
@@ -76,9 +76,10 @@ ENABLED: bool = _numba is not None
 #: Modules whose compiled functions :func:`warm_up` compiles (each has a ``_warm_up()``).
 KERNEL_MODULES = (
     "flexjoint_common.model",
-    "flexjoint_sim.kernel_two_link",
-    "flexjoint_control.kernel_two_link",
-    "flexjoint_control.runner",  # a short closed loop: every kernel with its run-time types
+    "flexjoint_sim.step_two_link",
+    "flexjoint_control.law.law_two_link",
+    # a short closed loop: every kernel with its run-time types
+    "flexjoint_control.headless.runner",
 )
 
 

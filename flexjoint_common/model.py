@@ -20,9 +20,9 @@ from abc import ABC, abstractmethod
 import numpy as np
 from numpy.typing import NDArray
 
-from .config import ArmParams
-from .jit import ENABLED as JIT_ENABLED
-from .jit import njit
+from flexjoint_common.config import ArmParams
+from flexjoint_common.jit import ENABLED as JIT_ENABLED
+from flexjoint_common.jit import njit
 
 __all__ = ["ArmModel", "TwoLinkArm", "build_model", "ik_jet", "ik_jet_generic"]
 

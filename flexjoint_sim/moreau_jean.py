@@ -83,9 +83,8 @@ from numpy.typing import NDArray
 
 from flexjoint_common.constraints import HalfPlaneSet
 from flexjoint_common.model import ArmModel
-
-from .config import IntegratorParams
-from .lcp import (
+from flexjoint_sim.config import IntegratorParams
+from flexjoint_sim.lcp import (
     LCP_EMPTY,
     LCPResult,
     _scipy_linalg,
@@ -93,7 +92,7 @@ from .lcp import (
     solve_lcp,
     solve_mixed_lcp,
 )
-from .state import PlantState, StepResult, frozen_array
+from flexjoint_sim.state import PlantState, StepResult, frozen_array
 
 __all__ = [
     "FIXED_POINT_MAX",

@@ -16,14 +16,13 @@ from flexjoint_common.constraints import HalfPlaneSet
 from flexjoint_common.model import ArmModel, build_model
 from flexjoint_common.sample import Sample
 from flexjoint_common.schema import ConfigError
-
-from .config import IntegratorParams
-from .kernel_two_link import TwoLinkKernel
-from .moreau_jean import MoreauJean
-from .state import PlantState, StepResult, frozen_array, make_state, make_step_result
+from flexjoint_sim.config import IntegratorParams
+from flexjoint_sim.moreau_jean import MoreauJean
+from flexjoint_sim.state import PlantState, StepResult, frozen_array, make_state, make_step_result
+from flexjoint_sim.step_two_link import TwoLinkKernel
 
 if TYPE_CHECKING:
-    from .config import SimConfig
+    from flexjoint_sim.config import SimConfig
 
 __all__ = ["Plant"]
 
@@ -67,7 +66,7 @@ class Plant:
     ======== ================================================================================
 
     For :class:`~flexjoint_common.model.TwoLinkArm` with half-planes the step runs in the
-    plain-float :class:`~flexjoint_sim.kernel_two_link.TwoLinkKernel` (``fast=None`` selects it
+    plain-float :class:`~flexjoint_sim.step_two_link.TwoLinkKernel` (``fast=None`` selects it
     automatically, ``fast=False`` forces the generic numpy path); both give the same result
     (``test/test_kernel_equivalence.py``).
     """

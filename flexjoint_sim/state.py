@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .lcp import LCPResult
+from flexjoint_sim.lcp import LCPResult
 
 __all__ = ["PlantState", "StepResult"]
 

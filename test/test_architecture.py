@@ -1,17 +1,21 @@
 """Architecture rules, checked on the source tree so new modules are covered automatically.
 
-1. The core imports no ROS: every module of flexjoint_common, flexjoint_sim and flexjoint_control
-   other than the ``nodes`` subpackages and ``ros_io`` modules (found with pkgutil, without
-   importing anything) imports in a subprocess where ``rclpy`` and the message packages are
-   ``None`` in ``sys.modules`` and any other ROS-looking top-level import raises.
-2. The controller does not know the simulator: no module of flexjoint_control imports
-   flexjoint_sim except ``runner.py`` and ``simulate.py`` (the headless wiring), statically (ast,
-   including imports inside functions and ``importlib.import_module("...")`` literals).
+The packages by role (README "Layout"): flexjoint_common <- flexjoint_bag, flexjoint_sim,
+flexjoint_control <- flexjoint_tools. The rules are stated by package and folder, never by a list
+of file names:
+
+1. The core imports no ROS: every module other than the ``nodes`` and ``ros`` subpackages
+   (flexjoint_common.ros; found with pkgutil, without importing anything) imports in a
+   subprocess where ``rclpy`` and the message packages are ``None`` in ``sys.modules`` and any
+   other ROS-looking top-level import raises.
+2. Dependencies point one way (:data:`ALLOWED`): each package imports only the packages below
+   it, statically (ast, including imports inside functions and ``importlib.import_module("...")``
+   literals); inside flexjoint_control only the ``headless`` folder (the headless wiring of plant,
+   law and phases) imports flexjoint_sim, and the folders follow :data:`CONTROL_FOLDERS`.
 3. The nodes of flexjoint_control work against a hardware driver: no module of
    ``flexjoint_control/nodes/`` reaches flexjoint_sim, neither directly nor through the project
    modules it imports (static closure), and each imports with ``flexjoint_sim`` blocked.
-4. flexjoint_common (shared by both sides) imports neither flexjoint_sim nor flexjoint_control,
-   and flexjoint_sim (what a hardware driver replaces) does not import flexjoint_control.
+4. The import graph of the project's modules (explicit imports at module level) has no cycle.
 """
 
 from __future__ import annotations
@@ -28,7 +32,9 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("flexjoint_common", "flexjoint_sim", "flexjoint_control")
+PACKAGES = (
+    "flexjoint_common", "flexjoint_bag", "flexjoint_sim", "flexjoint_control", "flexjoint_tools"
+)
 ROS_PACKAGES = (
     "rclpy",
     "std_msgs",
@@ -39,9 +45,27 @@ ROS_PACKAGES = (
     "diagnostic_msgs",
     "builtin_interfaces",
 )
-# flexjoint_control modules allowed to import flexjoint_sim (paths relative to the repo root)
-SIM_WIRING = {"flexjoint_control/runner.py", "flexjoint_control/simulate.py",
-              "flexjoint_control/compiled_loop.py"}
+#: package -> the project packages it may import (besides itself)
+ALLOWED = {
+    "flexjoint_common": set(),
+    "flexjoint_bag": {"flexjoint_common"},
+    "flexjoint_sim": {"flexjoint_common"},
+    "flexjoint_control": {"flexjoint_common", "flexjoint_bag", "flexjoint_sim"},
+    "flexjoint_tools": {
+        "flexjoint_common", "flexjoint_bag", "flexjoint_sim", "flexjoint_control"
+    },
+}
+#: the only folder of flexjoint_control that may import flexjoint_sim (the headless wiring)
+SIM_WIRING_FOLDER = "headless"
+#: folder of flexjoint_control -> the folders of it that it may import ("" = the package's own
+#: top-level modules: its configuration)
+CONTROL_FOLDERS = {
+    "": set(),
+    "law": {""},
+    "task": {"", "law"},
+    "headless": {"", "law", "task"},
+    "nodes": {"", "law", "task"},
+}
 
 
 # ---- discovery (no import) ----------------------------------------------------------------------
@@ -49,13 +73,13 @@ SIM_WIRING = {"flexjoint_control/runner.py", "flexjoint_control/simulate.py",
 
 def _excluded(name: str) -> bool:
     parts = name.split(".")[1:]
-    return "nodes" in parts or "ros_io" in parts
+    return "nodes" in parts or "ros" in parts
 
 
 def discover(root: Path, packages: tuple[str, ...], *, core_only: bool) -> list[str]:
     """Dotted names of the packages' modules, by pkgutil over the directories (nothing imported).
 
-    ``core_only`` leaves out ``nodes`` subpackages (and everything below them) and ``ros_io``.
+    ``core_only`` leaves out ``nodes`` and ``ros`` subpackages (and everything below them).
     """
     found: list[str] = []
 
@@ -227,7 +251,7 @@ def path_to(graph: dict[str, set[str]], raw: dict, start: str, package: str) -> 
 
 def test_core_modules_import_without_ros() -> None:
     modules = discover(ROOT, PACKAGES, core_only=True)
-    assert {"flexjoint_common.model", "flexjoint_control.cli"} <= set(modules)
+    assert {"flexjoint_common.model", "flexjoint_bag.writer", "flexjoint_tools.cli"} <= set(modules)
     report = import_without_ros(ROOT, modules)
     failures = {n: r["error"] for n, r in report["results"].items() if not r["ok"]}
     assert not failures, "core modules need ROS:\n" + "\n".join(
@@ -238,14 +262,112 @@ def test_core_modules_import_without_ros() -> None:
     assert report["leaked"] == []
 
 
-def test_control_imports_sim_only_in_the_headless_wiring() -> None:
+def _folder(path: Path, package: str) -> str:
+    """The first folder below ``package`` of a module's path ('' for the package's own modules)."""
+    parts = path.relative_to(ROOT / package).parts
+    return parts[0] if len(parts) > 1 else ""
+
+
+def test_packages_import_only_downwards() -> None:
+    offenders = {}
+    for package, allowed in ALLOWED.items():
+        for path in source_files(ROOT, package):
+            names = imports_of(ROOT, path)
+            hits = [h for other in PACKAGES if other != package and other not in allowed
+                    for h in _imports_package(names, other)]
+            if package == "flexjoint_control" and _folder(path, package) != SIM_WIRING_FOLDER:
+                hits += _imports_package(names, "flexjoint_sim")
+            if hits:
+                offenders[path.relative_to(ROOT).as_posix()] = hits
+    assert not offenders, f"imports against the layout's direction: {offenders}"
+
+
+def test_control_folders_import_only_downwards() -> None:
     offenders = {}
     for path in source_files(ROOT, "flexjoint_control"):
-        rel = path.relative_to(ROOT).as_posix()
-        hits = _imports_package(imports_of(ROOT, path), "flexjoint_sim")
-        if hits and rel not in SIM_WIRING:
-            offenders[rel] = hits
-    assert not offenders, f"flexjoint_control must not import flexjoint_sim here: {offenders}"
+        folder = _folder(path, "flexjoint_control")
+        assert folder in CONTROL_FOLDERS, f"new folder {folder!r}: give it a CONTROL_FOLDERS entry"
+        for name in _imports_package(imports_of(ROOT, path), "flexjoint_control"):
+            parts = name.split(".")
+            target = parts[1] if len(parts) > 2 and parts[1] in CONTROL_FOLDERS else ""
+            if len(parts) == 2 and parts[1] in CONTROL_FOLDERS:  # from flexjoint_control import law
+                target = parts[1]
+            if target != folder and target not in CONTROL_FOLDERS[folder]:
+                offenders.setdefault(path.relative_to(ROOT).as_posix(), []).append(name)
+    assert not offenders, f"flexjoint_control folders importing upwards: {offenders}"
+
+
+def module_level_graph(root: Path, packages: tuple[str, ...]) -> dict[str, set[str]]:
+    """module -> project modules it imports at module level (explicit imports only)."""
+    files = {_module_name(root, p)[0]: p for pkg in packages for p in source_files(root, pkg)}
+    graph: dict[str, set[str]] = {}
+    for name, path in files.items():
+        is_pkg = path.name == "__init__.py"
+        package = name if is_pkg else name.rpartition(".")[0]
+        tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+        edges: set[str] = set()
+        for node in tree.body:  # module level only: imports inside functions run later
+            if isinstance(node, ast.Import):
+                targets = [alias.name for alias in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    up = package.split(".")[: len(package.split(".")) - (node.level - 1)]
+                    base = ".".join([*up, node.module] if node.module else up)
+                # `from a import b`: the submodule a.b where there is one, else a itself
+                targets = [f"{base}.{a.name}" if f"{base}.{a.name}" in files else base
+                           for a in node.names]
+            else:
+                continue
+            edges.update(t for t in targets if t in files and t != name)
+        graph[name] = edges
+    return graph
+
+
+def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """One cycle of ``graph`` as a list of nodes (first == last), or None."""
+    state: dict[str, int] = {}
+    stack: list[str] = []
+
+    def visit(node: str) -> list[str] | None:
+        state[node] = 1
+        stack.append(node)
+        for nxt in sorted(graph.get(node, ())):
+            if state.get(nxt) == 1:
+                return [*stack[stack.index(nxt):], nxt]
+            if nxt not in state and (cycle := visit(nxt)):
+                return cycle
+        stack.pop()
+        state[node] = 2
+        return None
+
+    for node in sorted(graph):
+        if node not in state and (cycle := visit(node)):
+            return cycle
+    return None
+
+
+def test_import_graph_has_no_cycle() -> None:
+    cycle = find_cycle(module_level_graph(ROOT, PACKAGES))
+    assert cycle is None, "import cycle: " + " -> ".join(cycle or [])
+
+
+def test_cycle_finder_finds_cycles(tmp_path: Path) -> None:
+    root = _tree(
+        tmp_path,
+        {
+            "pkg/__init__.py": "from pkg.a import x\n",
+            "pkg/a.py": "from pkg import b\n",
+            "pkg/b.py": "def f():\n    from pkg import a\n",  # inside a function: no edge
+            "pkg/c.py": "from .d import y\n",
+            "pkg/d.py": "import pkg.c\n",
+        },
+    )
+    graph = module_level_graph(root, ("pkg",))
+    assert graph["pkg.b"] == set()
+    assert find_cycle(graph) == ["pkg.c", "pkg.d", "pkg.c"]
+    graph["pkg.d"] = set()
+    assert find_cycle(graph) is None
 
 
 def _node_modules() -> list[str]:
@@ -273,21 +395,6 @@ def test_nodes_import_with_sim_blocked() -> None:
     assert not failures, "nodes need flexjoint_sim:\n" + "\n".join(failures.values())
 
 
-def test_shared_and_plant_packages_do_not_import_upwards() -> None:
-    rules = {
-        "flexjoint_common": ("flexjoint_sim", "flexjoint_control"),
-        "flexjoint_sim": ("flexjoint_control",),
-    }
-    offenders = {}
-    for package, forbidden in rules.items():
-        for path in source_files(ROOT, package):
-            names = imports_of(ROOT, path)
-            hits = [h for f in forbidden for h in _imports_package(names, f)]
-            if hits:
-                offenders[path.relative_to(ROOT).as_posix()] = hits
-    assert not offenders, offenders
-
-
 # ---- the checkers catch what they must (synthetic trees) ----------------------------------------
 
 
@@ -308,11 +415,12 @@ def test_ros_blocking_harness_catches_ros_imports(tmp_path: Path) -> None:
             "fake_core/msgs.py": "from sensor_msgs.msg import JointState\n",
             "fake_core/lazy_ok.py": "def f():\n    import rclpy\n",
             "fake_core/deep/__init__.py": "",
-            "fake_core/deep/ros.py": "import rclpy.node\n",
+            "fake_core/deep/uses_ros.py": "import rclpy.node\n",
             "fake_core/deep/other.py": (
                 "import importlib\nimportlib.import_module('nav_msgs.msg')\n"
             ),
-            "fake_core/ros_io.py": "import rclpy\n",
+            "fake_core/ros/__init__.py": "import rclpy\n",
+            "fake_core/ros/io.py": "import rclpy\n",
             "fake_core/nodes/__init__.py": "import rclpy\n",
             "fake_core/nodes/sim_node.py": "import rclpy\n",
         },
@@ -322,14 +430,14 @@ def test_ros_blocking_harness_catches_ros_imports(tmp_path: Path) -> None:
         "fake_core",
         "fake_core.deep",
         "fake_core.deep.other",
-        "fake_core.deep.ros",
+        "fake_core.deep.uses_ros",
         "fake_core.good",
         "fake_core.lazy_ok",
         "fake_core.msgs",
     ]
     results = import_without_ros(root, modules)["results"]
     bad = sorted(n for n, r in results.items() if not r["ok"])
-    assert bad == ["fake_core.deep.other", "fake_core.deep.ros", "fake_core.msgs"]
+    assert bad == ["fake_core.deep.other", "fake_core.deep.uses_ros", "fake_core.msgs"]
     assert "sensor_msgs" in results["fake_core.msgs"]["error"]
     # the same harness with only flexjoint_sim blocked (the nodes rule) lets ROS through
     root2 = _tree(

@@ -1,4 +1,4 @@
-"""rosbag2 MCAP bag I/O without ROS (flexjoint_control.bag), checked against independent readers.
+"""rosbag2 MCAP bag I/O without ROS (flexjoint_bag.bag), checked against independent readers.
 
 What is a bag is decided by others' code: rosbags (``rosbags.rosbag2.Reader`` with the ROS 2
 Jazzy typestore), the ``mcap`` library (``make_reader``, ``StreamReader`` validating CRCs),
@@ -31,10 +31,7 @@ from rosbags.rosbag2 import Reader as RosbagsReader
 from rosbags.rosbag2.metadata import parse_qos
 from rosbags.typesys import Stores, get_typestore
 
-from flexjoint_common import msgdefs
-from flexjoint_common.msgdefs import cdr
-from flexjoint_control.bag import (
-    CONTRACT_TOPICS,
+from flexjoint_bag import (
     BagError,
     BagReader,
     BagWriter,
@@ -42,6 +39,8 @@ from flexjoint_control.bag import (
     contract_qos,
     repair,
 )
+from flexjoint_common import contract, msgdefs
+from flexjoint_common.msgdefs import cdr
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARE = Path(sys.prefix) / "share"  # where the ROS wheels install share/<pkg>/msg/*.json
@@ -122,13 +121,13 @@ def contract_messages(n: int = 40) -> list[tuple[str, int, int, dict]]:
 
 def write_contract_bag(path: Path, messages: list, **kwargs: Any) -> None:
     with BagWriter(path, **kwargs) as writer:
-        for topic, type_name in CONTRACT_TOPICS.items():
+        for topic, type_name in contract.TOPIC_TYPES.items():
             writer.create_topic(topic, type_name)
         for i, (topic, log, pub, msg) in enumerate(messages):
             if i % 2:  # half through write_msg (mapping -> CDR), half as raw CDR bytes
                 writer.write_msg(topic, msg, log)
             else:
-                writer.write(topic, cdr.encode_message(CONTRACT_TOPICS[topic], msg), log, pub)
+                writer.write(topic, cdr.encode_message(contract.TOPIC_TYPES[topic], msg), log, pub)
 
 
 def read_with_rosbags(path: Path) -> list[tuple[str, int, dict]]:
@@ -165,10 +164,10 @@ def test_every_contract_topic_round_trips_through_rosbags_and_bagreader(tmp_path
     # publish_time: the header stamp where there is one, else what the writer was given
     assert [m.publish_time_ns for m in got] == [pub for _, _, pub, _ in messages]
     raw = list(reader.messages("joint_states", raw=True))
-    assert [m.msg for m in raw] == [cdr.encode_message(CONTRACT_TOPICS["joint_states"], msg)
+    assert [m.msg for m in raw] == [cdr.encode_message(contract.TOPIC_TYPES["joint_states"], msg)
                                     for t, _, _, msg in messages if t == "joint_states"]
-    assert set(reader.topics) == {absolute(t) for t in CONTRACT_TOPICS}
-    for topic, type_name in CONTRACT_TOPICS.items():
+    assert set(reader.topics) == {absolute(t) for t in contract.TOPIC_TYPES}
+    for topic, type_name in contract.TOPIC_TYPES.items():
         info = reader.topics[absolute(topic)]
         assert info.type == type_name
         assert info.count == sum(1 for t, *_ in messages if t == topic)
@@ -196,8 +195,8 @@ def test_metadata_yaml_is_rosbag2_version_9(tmp_path: Path) -> None:
         "path": "run_0.mcap", "starting_time": {"nanoseconds_since_epoch": min(logs)},
         "duration": {"nanoseconds": max(logs) - min(logs)}, "message_count": len(messages)}]
     by_topic = {e["topic_metadata"]["name"]: e for e in meta["topics_with_message_count"]}
-    assert set(by_topic) == {absolute(t) for t in CONTRACT_TOPICS}
-    for topic, type_name in CONTRACT_TOPICS.items():
+    assert set(by_topic) == {absolute(t) for t in contract.TOPIC_TYPES}
+    for topic, type_name in contract.TOPIC_TYPES.items():
         entry = by_topic[absolute(topic)]
         tm = entry["topic_metadata"]
         assert entry["message_count"] == sum(1 for t, *_ in messages if t == topic)
@@ -229,7 +228,7 @@ def test_mcap_file_is_ros2_profile_with_ros2msg_schemas(tmp_path: Path) -> None:
         summary = reader.get_summary()
         assert summary is not None and summary.statistics.message_count == 5 * 9 + 2
         by_topic = {c.topic: c for c in summary.channels.values()}
-        assert set(by_topic) == {absolute(t) for t in CONTRACT_TOPICS}
+        assert set(by_topic) == {absolute(t) for t in contract.TOPIC_TYPES}
         meta = {e["topic_metadata"]["name"]: e["topic_metadata"]
                 for e in metadata(bag)["topics_with_message_count"]}  # fmt: skip
         for topic, channel in by_topic.items():
@@ -486,7 +485,7 @@ def test_write_block_gives_the_same_file_as_write(tmp_path: Path) -> None:
     for path in (one, block):
         with BagWriter(path, **options) as writer:
             for topic in payloads:
-                writer.create_topic(topic, CONTRACT_TOPICS[topic])
+                writer.create_topic(topic, contract.TOPIC_TYPES[topic])
             writer.write("lyapunov", cdr.encode_float64(-1.0), int(log[0]) - 5)
             if path == one:
                 for k in range(n):
@@ -517,7 +516,7 @@ def test_arrays_read_fixed_layout_topics_as_columns(tmp_path: Path) -> None:
     with BagWriter(bag, chunk_size=5000) as writer:
         for topic in ("joint_states", "motor_command", "contact_wrench", "ee_reference",
                       "lyapunov", "/clock", "task_phase"):  # fmt: skip
-            writer.create_topic(topic, CONTRACT_TOPICS[topic])
+            writer.create_topic(topic, contract.TOPIC_TYPES[topic])
         writer.write_msg("task_phase", {"data": "{}"}, int(log[0]))
         writer.write_block(log, {
             "joint_states": (cdr.encode_joint_state_block(stamp, "", NAMES, q, -q, 2 * q), stamp),
@@ -549,7 +548,7 @@ def test_arrays_read_fixed_layout_topics_as_columns(tmp_path: Path) -> None:
     # a topic whose joint names change is refused, not decoded wrongly
     bag2 = tmp_path / "renamed"
     with BagWriter(bag2) as writer:
-        writer.create_topic("joint_states", CONTRACT_TOPICS["joint_states"])
+        writer.create_topic("joint_states", contract.TOPIC_TYPES["joint_states"])
         writer.write("joint_states", cdr.encode_joint_state(1, "", ["a", "b"], [1.0, 2.0]), 1)
         writer.write("joint_states", cdr.encode_joint_state(2, "", ["a", "c"], [1.0, 2.0]), 2)
     with pytest.raises(BagError, match=r"do not share one layout \(name changes\)"):
@@ -620,7 +619,7 @@ _KILLED_WRITER = textwrap.dedent(
     """
     import mmap, sys, time
     from flexjoint_common.msgdefs import cdr
-    from flexjoint_control.bag import BagWriter
+    from flexjoint_bag import BagWriter
     progress = open(sys.argv[2], "r+b")
     counter = mmap.mmap(progress.fileno(), 8)
     writer = BagWriter(sys.argv[1], chunk_size=int(sys.argv[3]))

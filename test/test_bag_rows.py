@@ -20,11 +20,11 @@ from mcap.stream_reader import StreamReader
 from rosbags.rosbag2 import Reader as RosbagsReader
 from test_bag import _padding, mcap_ros2_encode, ros_message
 
+from flexjoint_bag import BagError, BagReader, BagWriter
 from flexjoint_common import contract
 from flexjoint_common.msgdefs import cdr
-from flexjoint_control import recording
-from flexjoint_control.bag import CONTRACT_TOPICS, BagError, BagReader, BagWriter
-from flexjoint_control.recording import TOPIC_TYPES, BagSink
+from flexjoint_control.headless import recording
+from flexjoint_control.headless.recording import TOPIC_TYPES, BagSink
 
 NS = 1_000_000_000
 NAMES = ("joint1", "joint2")
@@ -180,7 +180,8 @@ def _events(n: int) -> list[tuple[int, str, bytes, int, int]]:
 
 def _writer(path: Path, **options: Any) -> BagWriter:
     w = BagWriter(path, **options)
-    w.create_topics({t: CONTRACT_TOPICS[t] for t in (*ROW_TOPICS, "task_phase", "diagnostics")})
+    topics = (*ROW_TOPICS, "task_phase", "diagnostics")
+    w.create_topics({t: contract.TOPIC_TYPES[t] for t in topics})
     return w
 
 

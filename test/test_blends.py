@@ -9,8 +9,8 @@ import pytest
 from fd import assert_fd_close, central_difference
 from numpy.polynomial import Chebyshev
 
-from flexjoint_control.blends import Blend7, approach_blend, as_jet, takeoff_blend
-from flexjoint_control.geometry import Circle, Polygon, crossing_time
+from flexjoint_control.task.blends import Blend7, approach_blend, as_jet, takeoff_blend
+from flexjoint_control.task.geometry import Circle, Polygon, crossing_time
 
 # The paper's task (NOTES 1, Section 7): circle and the two constraints floor y ≥ 0, wall x ≤ 0.7.
 CIRCLE = Circle(center=(0.7, 0.0), radius=0.5, period=10.0, phase0=math.pi / 2)

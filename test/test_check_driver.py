@@ -21,8 +21,8 @@ from flexjoint_common import contract
 from flexjoint_common.config import ArmParams, ConstraintSetParams, load_sections
 from flexjoint_common.constraints import HalfPlaneSet
 from flexjoint_common.model import build_model
-from flexjoint_control import check_driver as cd
-from flexjoint_control.check_driver import (
+from flexjoint_tools import check_driver as cd
+from flexjoint_tools.check_driver import (
     DiagMsg,
     Phase,
     Recording,
@@ -241,7 +241,7 @@ def _sim(*params: str) -> subprocess.Popen:
 
 def _check(*args: str, sim: subprocess.Popen | None = None) -> tuple[int, str]:
     proc = subprocess.run(
-        [sys.executable, "-m", "flexjoint_control.cli", "check-driver", *args],
+        [sys.executable, "-m", "flexjoint_tools.cli", "check-driver", *args],
         cwd=ROOT, capture_output=True, text=True, timeout=LIVENESS, env=dict(os.environ),
     )  # fmt: skip
     out = proc.stdout + proc.stderr

@@ -15,8 +15,8 @@ import pytest
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 
-from flexjoint_control.bag import BagReader
-from flexjoint_control.cli import main
+from flexjoint_bag import BagReader
+from flexjoint_tools.cli import main
 
 DURATION = 3.0  # covers free motion, the approach, the first impact and the floor contact
 
@@ -102,7 +102,7 @@ def test_report_from_bag(bags, tmp_path):
 )
 def test_invalid_configuration_exits_2_naming_the_key(override, key, tmp_path):
     proc = subprocess.run(
-        [sys.executable, "-m", "flexjoint_control.cli", "run", "--duration", "0.1", "--bag",
+        [sys.executable, "-m", "flexjoint_tools.cli", "run", "--duration", "0.1", "--bag",
          str(tmp_path / "x"), "--set", override, "--quiet"],
         capture_output=True, text=True, timeout=120,
     )

@@ -18,10 +18,10 @@ from flexjoint_common.constraints import HalfPlaneSet
 from flexjoint_common.model import build_model
 from flexjoint_common.sample import Sample
 from flexjoint_control.config import load_control_config
-from flexjoint_control.controller import FlexibleController
-from flexjoint_control.reference import Law, Reference
-from flexjoint_control.rigid import rigid_terms
-from flexjoint_control.task import TaskPlan
+from flexjoint_control.law.controllers import FlexibleController
+from flexjoint_control.law.signals import Law, Reference
+from flexjoint_control.law.ur_terms import rigid_terms
+from flexjoint_control.task.plan import TaskPlan
 
 CONFIG = "config/paper.yaml"
 EPS = 1e-4
@@ -238,7 +238,7 @@ def _sliding_motion(model, constraints, rows, x0, U_of, t_end):
 @pytest.mark.parametrize("seed", [0, 1])
 def test_jerk_level_constraint_gives_q3_and_lambda_rate(setup, seed):
     """On a persistent (sliding) contact q⁽³⁾ and λ̇ are exact: FD of the constrained motion."""
-    from flexjoint_control.rigid import link_motion
+    from flexjoint_control.law.ur_terms import link_motion
 
     _cfg, model, constraints, _plan, _ctrl = setup
     rng = np.random.default_rng(seed)

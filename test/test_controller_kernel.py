@@ -31,13 +31,13 @@ from flexjoint_common import jit
 from flexjoint_common.constraints import HalfPlaneSet
 from flexjoint_common.model import TwoLinkArm, build_model
 from flexjoint_common.sample import Sample
-from flexjoint_control import kernel_two_link
 from flexjoint_control.config import load_control_config
-from flexjoint_control.controller import Command, FlexibleController, RigidController
-from flexjoint_control.kernel_two_link import TwoLinkControlKernel
-from flexjoint_control.reference import Law, Reference
-from flexjoint_control.runner import load_run_config, trace
-from flexjoint_control.task import TaskPlan
+from flexjoint_control.headless.runner import load_run_config, trace
+from flexjoint_control.law import law_two_link as kernel_two_link
+from flexjoint_control.law.controllers import FlexibleController, RigidController
+from flexjoint_control.law.law_two_link import TwoLinkControlKernel
+from flexjoint_control.law.signals import Command, Law, Reference
+from flexjoint_control.task.plan import TaskPlan
 
 CONFIG = "config/paper.yaml"
 RTOL = 1e-12
@@ -352,7 +352,7 @@ def test_kernel_not_used_for_other_models_or_overridden_hooks(setup):
 def test_rebound_gains_take_the_generic_path(setup):
     """The kernel holds the gains it was built with; new gains on the controller are honoured."""
     cfg, model, constraints, _ = setup
-    from flexjoint_control.rigid import Gains
+    from flexjoint_control.law.ur_terms import Gains
 
     rng = np.random.default_rng(SEED + 3)
     sample = random_sample(rng, model, constraints, "free")
@@ -465,7 +465,7 @@ from flexjoint_common import jit
 from flexjoint_common.constraints import HalfPlaneSet
 from flexjoint_common.model import build_model
 from flexjoint_control.config import load_control_config
-from flexjoint_control.controller import FlexibleController, RigidController
+from flexjoint_control.law.controllers import FlexibleController, RigidController
 assert not jit.ENABLED, "FLEXJOINT_JIT=0 must disable numba"
 cfg = load_control_config(sys.argv[1])
 model, constraints = build_model(cfg.arm), HalfPlaneSet.from_params(cfg.constraints)

@@ -27,7 +27,7 @@ from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from flexjoint_common.ros_io import (
+from flexjoint_common.ros.io import (
     JointStateDecoder,
     SampleSerializer,
     contract_qos,
@@ -39,7 +39,7 @@ from flexjoint_common.ros_io import (
 )
 from flexjoint_common.sample import Sample
 from flexjoint_control.nodes.common import SampleAssembler, origin_of, phase_message
-from flexjoint_control.supervisor import PhaseState
+from flexjoint_control.task.phase_machine import PhaseState
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "config" / "paper.yaml"
@@ -117,7 +117,7 @@ def test_task_phase_message_carries_the_origin():
 
 
 def _phase(name: str) -> Any:
-    from flexjoint_control.reference import Phase
+    from flexjoint_control.law.signals import Phase
 
     return Phase(name)
 

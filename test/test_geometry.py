@@ -10,7 +10,7 @@ import pytest
 from fd import assert_fd_close, central_difference
 
 from flexjoint_common.constraints import HalfPlaneSet
-from flexjoint_control.geometry import Circle, Polygon, crossing_time, project
+from flexjoint_control.task.geometry import Circle, Polygon, crossing_time, project
 
 # NOTES 1: radius 0.5 m, centre (0.7, 0), period 10 s, counter-clockwise from (0.7, 0.5).
 CIRCLE = Circle(center=(0.7, 0.0), radius=0.5, period=10.0, phase0=math.pi / 2)

@@ -17,7 +17,7 @@ import pytest
 
 from flexjoint_common import jit
 from flexjoint_common.config import default_config_path
-from flexjoint_control.runner import load_run_config, simulate
+from flexjoint_control.headless.runner import load_run_config, simulate
 
 #: One period of the paper's task (10 s) and the start of the next: every phase, and a
 #: transition, a constrained phase and a detachment in round 2 with the steady controller.
@@ -29,7 +29,7 @@ _SCRIPT = """
 import sys
 import numpy as np
 from flexjoint_common import jit
-from flexjoint_control.runner import load_run_config, simulate
+from flexjoint_control.headless.runner import load_run_config, simulate
 assert not jit.ENABLED, "FLEXJOINT_JIT=0 must disable numba"
 res = simulate(load_run_config(sys.argv[1]), float(sys.argv[2]))
 np.savez(sys.argv[3], **{k: getattr(res, k) for k in sys.argv[4:]})

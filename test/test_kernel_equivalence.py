@@ -32,7 +32,7 @@ from plant_cases import variant
 
 from flexjoint_common import jit
 from flexjoint_common.constraints import HalfPlaneSet
-from flexjoint_sim import kernel_two_link as kernel_module
+from flexjoint_sim import step_two_link as kernel_module
 from flexjoint_sim.plant import Plant
 from flexjoint_sim.state import PlantState
 

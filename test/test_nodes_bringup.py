@@ -23,11 +23,11 @@ from typing import Any
 
 import numpy as np
 
-from flexjoint_control.bag import BagReader
-from flexjoint_control.bringup import BringupResult, bringup
-from flexjoint_control.overrides import apply_overrides
-from flexjoint_control.recording import TOPIC_TYPES
-from flexjoint_control.runner import build_loop, load_run_config, simulate
+from flexjoint_bag import BagReader
+from flexjoint_common.overrides import apply_overrides
+from flexjoint_control.headless.recording import TOPIC_TYPES
+from flexjoint_control.headless.runner import build_loop, load_run_config, simulate
+from flexjoint_tools.bringup import BringupResult, bringup
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "config" / "paper.yaml"
@@ -167,7 +167,7 @@ def test_lockstep_bringup_is_deterministic_and_equals_the_headless_loop(tmp_path
         assert np.array_equal(a[key], b[key]), key
     assert [p["phase"] for p in checked[0]["phases"]] == [p["phase"] for p in checked[1]["phases"]]
 
-    # the headless loop (flexjoint_control.runner) with the nodes' time base, t = stamp - t0:
+    # the headless loop (headless.runner) with the nodes' time base, t = stamp - t0:
     # bit-identical samples, commands and V
     cfg = load_run_config(PAPER)
     loop = build_loop(cfg)
@@ -253,7 +253,7 @@ def test_bringup_invalid_configuration_exits_2(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text(PAPER.read_text().replace("gamma_2: 1.0", "gamma_2: -1.0"))
     proc = subprocess.run(
-        [sys.executable, "-m", "flexjoint_control.cli", "bringup", "--config", str(bad),
+        [sys.executable, "-m", "flexjoint_tools.cli", "bringup", "--config", str(bad),
          "--duration", "1", "--bag", str(tmp_path / "b")],
         cwd=ROOT, capture_output=True, text=True, timeout=60,
     )  # fmt: skip
@@ -292,7 +292,7 @@ def test_bringup_log_path_taken_by_a_file_is_a_clear_error(tmp_path):
     traceback, and nothing is started."""
     (tmp_path / "b.log").write_text("not a directory")
     proc = subprocess.run(
-        [sys.executable, "-m", "flexjoint_control.cli", "bringup", "--duration", "1", "--bag",
+        [sys.executable, "-m", "flexjoint_tools.cli", "bringup", "--duration", "1", "--bag",
          str(tmp_path / "b")],
         cwd=ROOT, capture_output=True, text=True, timeout=60,
     )  # fmt: skip

@@ -28,8 +28,8 @@ import numpy as np
 import pytest
 
 from flexjoint_common.constraints import HalfPlaneSet
-from flexjoint_control.report import RunArrays, summarize
-from flexjoint_control.runner import PHASES, load_run_config, simulate
+from flexjoint_control.headless.runner import PHASES, load_run_config, simulate
+from flexjoint_tools.report import RunArrays, summarize
 
 CONFIG = "config/paper.yaml"
 FLOOR_V_STEP = 1e-9

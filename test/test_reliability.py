@@ -44,8 +44,8 @@ from typing import Any
 import pytest
 import yaml
 
-from flexjoint_control.bag import DEFAULT_CHUNK_DURATION_NS, BagReader, repair
-from flexjoint_control.recording import TOPIC_TYPES
+from flexjoint_bag import DEFAULT_CHUNK_DURATION_NS, BagReader, repair
+from flexjoint_control.headless.recording import TOPIC_TYPES
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "config" / "paper.yaml"
@@ -221,7 +221,7 @@ def test_supervisor_sigkill_bag_readable_and_repaired(tmp_path, ros_domain_id):
 
     # bag-repair, through the CLI: summary + metadata.yaml rewritten, every message readable
     proc = subprocess.run(
-        [sys.executable, "-m", "flexjoint_control.cli", "bag-repair", str(bag)],
+        [sys.executable, "-m", "flexjoint_tools.cli", "bag-repair", str(bag)],
         cwd=ROOT, capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stdout + proc.stderr
@@ -314,7 +314,7 @@ class ArmWatch(_Watch):
         from diagnostic_msgs.msg import DiagnosticArray
         from std_srvs.srv import Trigger
 
-        from flexjoint_common.ros_io import status_from_diagnostics
+        from flexjoint_common.ros.io import status_from_diagnostics
 
         super().__init__("reliability_watch", events=False)
         self.arm: list[dict[str, str]] = []
@@ -437,9 +437,9 @@ def _commands(cfg: Path, tmp: Path) -> dict[str, list[str]]:
         "simulator": [*py, MODULES["simulator"], *ros],
         "controller": [*py, MODULES["controller"], *ros],
         "supervisor": [*py, MODULES["supervisor"], *ros, "-p", f"bag:={tmp / 'sup_bag'}"],
-        "run": [*py, "flexjoint_control.cli", "run", "--config", str(cfg), "--duration", "0.1",
+        "run": [*py, "flexjoint_tools.cli", "run", "--config", str(cfg), "--duration", "0.1",
                 "--bag", str(tmp / "run_bag")],
-        "bringup": [*py, "flexjoint_control.cli", "bringup", "--config", str(cfg),
+        "bringup": [*py, "flexjoint_tools.cli", "bringup", "--config", str(cfg),
                     "--duration", "1", "--bag", str(tmp / "bringup_bag")],
     }  # fmt: skip
 
@@ -477,7 +477,7 @@ def test_invalid_configuration_exits_2_naming_the_key(tmp_path, ros_domain_id):
 # -- 4. bag destinations ------------------------------------------------------------------------
 def _run_cli(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "flexjoint_control.cli", "run", "--duration", "0.1", *args],
+        [sys.executable, "-m", "flexjoint_tools.cli", "run", "--duration", "0.1", *args],
         cwd=ROOT, capture_output=True, text=True, timeout=120,
     )  # fmt: skip
 
@@ -586,7 +586,7 @@ class StormClient:
         from rclpy.experimental import EventsExecutor
         from sensor_msgs.msg import JointState
 
-        from flexjoint_common.ros_io import (
+        from flexjoint_common.ros.io import (
             contract_qos,
             stamp_ns_from_cdr,
             stamp_ns_of,
@@ -683,7 +683,7 @@ NS_PER_S = 1_000_000_000
 
 def test_malformed_commands_at_full_rate_rejected_counted_rate_kept(tmp_path, ros_domain_id):
     """1 kHz of commands, half of them malformed: each one is judged as CONTRACT.md says."""
-    from flexjoint_common.ros_io import joint_state_from_cdr
+    from flexjoint_common.ros.io import joint_state_from_cdr
     from flexjoint_sim.config import load_sim_config
 
     cfg = load_sim_config(PAPER)
@@ -777,7 +777,7 @@ class GraphWatch(_Watch):
         from sensor_msgs.msg import JointState
         from std_msgs.msg import String
 
-        from flexjoint_common.ros_io import contract_qos, stamp_ns_from_cdr, task_phase_qos
+        from flexjoint_common.ros.io import contract_qos, stamp_ns_from_cdr, task_phase_qos
 
         super().__init__("reliability_graph", events=True)
         self.status: list[tuple[int, str, dict[str, str]]] = []  # (receive time, name, values)
@@ -956,8 +956,7 @@ class _SmallDisk:
 
 @pytest.mark.parametrize("sticky", [False, True], ids=["finalized", "left_for_repair"])
 def test_bag_writer_disk_full_stops_cleanly_keeps_what_is_on_disk(tmp_path, monkeypatch, sticky):
-    from flexjoint_control import bag as bagmod
-
+    from flexjoint_bag import writer as bagmod
     path = tmp_path / "full"
     w = bagmod.BagWriter(path, chunk_size=4096)
     w.create_topic("/lyapunov", "std_msgs/msg/Float64")
@@ -1081,7 +1080,7 @@ def test_run_bag_disk_full_exits_1_bag_kept(tmp_path, disk):
     bag = full / "bag"
     try:
         proc = subprocess.run(
-            [sys.executable, "-m", "flexjoint_control.cli", "run", "--duration", "5", "--quiet",
+            [sys.executable, "-m", "flexjoint_tools.cli", "run", "--duration", "5", "--quiet",
              "--bag", str(bag)],
             cwd=ROOT, capture_output=True, text=True, timeout=120, preexec_fn=preexec,
         )  # fmt: skip

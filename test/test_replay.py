@@ -25,12 +25,12 @@ from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
+from flexjoint_bag import BagReader, BagWriter
 from flexjoint_common import msgdefs
 from flexjoint_common.msgdefs import cdr
-from flexjoint_common.ros_io import contract_qos, stamp_ns_of, task_phase_qos
-from flexjoint_control import cli
-from flexjoint_control.bag import BagReader, BagWriter
-from flexjoint_control.nodes import replay
+from flexjoint_common.ros.io import contract_qos, stamp_ns_of, task_phase_qos
+from flexjoint_tools import cli
+from flexjoint_tools.nodes import replay
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "config" / "paper.yaml"
@@ -54,7 +54,7 @@ def start(cmd: Sequence[str]) -> subprocess.Popen:
 
 
 def replay_cmd(*args: Any) -> list[str]:
-    return [sys.executable, "-m", "flexjoint_control.nodes.replay", *map(str, args)]
+    return [sys.executable, "-m", "flexjoint_tools.nodes.replay", *map(str, args)]
 
 
 def stop(proc: subprocess.Popen, sig: int = signal.SIGINT) -> tuple[int, str]:

@@ -1,4 +1,4 @@
-"""The middleware settings every flexjoint process starts rclpy with (flexjoint_common.ros_env)."""
+"""The middleware settings every flexjoint process starts rclpy with (flexjoint_common.ros.env)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import os
 import subprocess
 import sys
 
-from flexjoint_common.ros_env import NODE_DEFAULTS, TOOL_DEFAULTS, apply_defaults
+from flexjoint_common.ros.env import NODE_DEFAULTS, TOOL_DEFAULTS, apply_defaults
 
 
 def test_defaults_fill_only_what_the_environment_leaves_unset() -> None:
@@ -24,7 +24,7 @@ def test_init_ros_applies_them_before_rclpy_starts() -> None:
     """In a fresh process, as a node starts: the variable is in the environment rmw reads."""
     script = (
         "import os\n"
-        "from flexjoint_common.ros_signals import init_ros\n"
+        "from flexjoint_common.ros.signals import init_ros\n"
         "init_ros(['probe'])\n"
         "import rclpy\n"
         "print(os.environ['RMW_FASTRTPS_PUBLICATION_MODE'])\n"

@@ -1,4 +1,4 @@
-"""Contract message conversions (flexjoint_common.ros_io): no DDS, real message classes."""
+"""Contract message conversions (flexjoint_common.ros.io): no DDS, real message classes."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from flexjoint_common import contract
-from flexjoint_common.ros_io import (
+from flexjoint_common.ros.io import (
     ClockMessage,
     CommandMessage,
     DiagnosticsMessage,

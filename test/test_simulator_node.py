@@ -31,7 +31,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
-from flexjoint_common.ros_io import (
+from flexjoint_common.ros.io import (
     CommandMessage,
     contract_qos,
     stamp_ns_of,

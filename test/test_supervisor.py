@@ -14,7 +14,7 @@ import math
 import numpy as np
 import pytest
 
-from flexjoint_control.runner import load_run_config, simulate
+from flexjoint_control.headless.runner import load_run_config, simulate
 
 OMEGA = 2 * math.pi / 10.0
 TAU0_FLOOR = (math.pi - math.asin(0.2) - math.pi / 2) / OMEGA
@@ -76,7 +76,7 @@ def test_first_impact_and_settling_seen_in_the_plant_outputs(run):
 
 def test_another_circle_and_constraints_run_from_yaml_alone(tmp_path):
     """Section 3.2 is data, not code: another circle and other half-planes run unchanged."""
-    from flexjoint_control.overrides import apply_overrides
+    from flexjoint_common.overrides import apply_overrides
 
     cfg_path = apply_overrides(
         "config/paper.yaml",

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 
-from flexjoint_common.throttled_log import ThrottledLog
+from flexjoint_common.ros.throttled_log import ThrottledLog
 
 
 class _Logger:

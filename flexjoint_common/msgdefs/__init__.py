@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import functools
 
-from . import _vendored
-from ._source import (
+from flexjoint_common.msgdefs import _vendored
+from flexjoint_common.msgdefs._source import (
     SEPARATOR,
     concatenate,
     dependencies,

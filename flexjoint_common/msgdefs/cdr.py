@@ -742,7 +742,7 @@ def encoder_for(type_name: str) -> Callable[[Any], bytes]:
     if encoder is None:
         from mcap_ros2._dynamic import serialize_dynamic  # pure Python, no ROS
 
-        from . import MsgDefError, schema_text
+        from flexjoint_common.msgdefs import MsgDefError, schema_text
 
         try:
             encoders = serialize_dynamic(type_name, schema_text(type_name))

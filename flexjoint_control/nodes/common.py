@@ -29,25 +29,24 @@ from rclpy.node import Node
 
 from flexjoint_common import contract
 from flexjoint_common.config import build_sections, default_config_path
-from flexjoint_common.ros_io import JointStateDecoder, JointStateFields
-from flexjoint_common.ros_params import (
+from flexjoint_common.ros.io import JointStateDecoder, JointStateFields
+from flexjoint_common.ros.params import (
     check_ros_types as _check_ros_types,
 )
-from flexjoint_common.ros_params import (
+from flexjoint_common.ros.params import (
     merge_params as _merge,
 )
-from flexjoint_common.ros_params import (
+from flexjoint_common.ros.params import (
     nest_params as _nest,
 )
-from flexjoint_common.ros_params import (
+from flexjoint_common.ros.params import (
     non_ros_args,
     params_files,
 )
-from flexjoint_common.ros_signals import STOP, init_ros
+from flexjoint_common.ros.signals import STOP, init_ros
 from flexjoint_common.schema import ConfigError, read_param_file, section_to_dict
-
-from ..config import CONTROL_SECTIONS, ControlConfig
-from ..task import TaskPlan
+from flexjoint_control.config import CONTROL_SECTIONS, ControlConfig
+from flexjoint_control.task.plan import TaskPlan
 
 __all__ = [
     "EXECUTORS",

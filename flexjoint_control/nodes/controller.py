@@ -28,7 +28,7 @@ Configuration
 
 Topics (QoS of CONTRACT.md)
     Subscribes ``joint_states``, ``motor_states``, ``constraint_states`` (raw: parsed from
-    their CDR bytes by :func:`flexjoint_common.ros_io.joint_state_from_cdr`) and
+    their CDR bytes by :func:`flexjoint_common.ros.io.joint_state_from_cdr`) and
     ``task_phase``; publishes ``motor_command`` (stamp = the sample's, names = ``arm.joints``,
     ``effort`` = U, position/velocity empty), then ``lyapunov`` (V of (6)), and its own status
     ``controller`` on ``diagnostics`` every ``diagnostics_period``.
@@ -38,7 +38,8 @@ Per sample
     counted). Its time is t = stamp − t₀, with the origin t₀ chosen by the supervisor and
     carried by ``task_phase`` (keys ``origin_ns``, ``task``): before the origin is known nothing
     is published (the arm stays ``waiting``, braked); then every sample stamped ≥ t₀ goes
-    through a replica of the supervisor's :class:`~flexjoint_control.supervisor.PhaseMachine`
+    through a replica of the supervisor's
+    :class:`~flexjoint_control.task.phase_machine.PhaseMachine`
     (same code, same samples → same decisions, V(τ₀) from the same law) and the law of
     ``control.law``, without any round trip to the supervisor. ``task_phase`` announcements are
     compared with the replica's transitions (sample stamp, cycle, phase, active); a
@@ -81,7 +82,7 @@ from std_msgs.msg import Float64, String
 from flexjoint_common import contract
 from flexjoint_common.constraints import HalfPlaneSet
 from flexjoint_common.model import build_model
-from flexjoint_common.ros_io import (
+from flexjoint_common.ros.io import (
     DiagnosticsMessage,
     JointStateFields,
     command_to_cdr,
@@ -91,13 +92,10 @@ from flexjoint_common.ros_io import (
     task_phase_from_msg,
     task_phase_qos,
 )
+from flexjoint_common.ros.throttled_log import ThrottledLog
 from flexjoint_common.sample import Sample
-from flexjoint_common.throttled_log import ThrottledLog
-
-from ..controller import LAWS
-from ..supervisor import PhaseMachine
-from ..task import TaskPlan
-from .common import (
+from flexjoint_control.law.controllers import LAWS
+from flexjoint_control.nodes.common import (
     EXECUTORS,
     NS,
     NodeParam,
@@ -111,6 +109,8 @@ from .common import (
     origin_of,
     run_node,
 )
+from flexjoint_control.task.phase_machine import PhaseMachine
+from flexjoint_control.task.plan import TaskPlan
 
 __all__ = ["NODE_NAME", "ControllerNode", "main"]
 

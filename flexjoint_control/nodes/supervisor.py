@@ -40,10 +40,10 @@ Configuration
     writer and the recorder were matching) and logged as errors.
 
 Recording
-    Every contract topic (:data:`flexjoint_control.recording.TOPIC_TYPES`) through raw
+    Every contract topic (:data:`flexjoint_common.contract.TOPIC_TYPES`) through raw
     subscriptions (the CDR bytes are written as received), reliable (or best effort with
     ``qos_reliability``), keep-last ``recorder_depth``, ``task_phase`` transient-local, into a
-    :class:`~flexjoint_control.bag.BagWriter` (chunked, crash safe; closed on the end of the run,
+    :class:`~flexjoint_bag.BagWriter` (chunked, crash safe; closed on the end of the run,
     SIGINT, SIGTERM). ``log_time`` is the receive time (``clock``), ``publish_time`` the header
     stamp where the type has one (only the stamp is decoded), else the log time. The run ends
     after the sample at task time ≥ ``duration``: messages stamped later are not written; the
@@ -62,7 +62,7 @@ Task
     default, once a controller is ready (the latest sample when it becomes ready); the first
     ``task_phase`` message carries it:
     ``{"cycle": 0, "phase": "free", "active": [], "stamp": t₀, "origin": t₀, "origin_ns": ...,
-    "task": 1, ...}`` (every later one too). The :class:`~flexjoint_control.supervisor
+    "task": 1, ...}`` (every later one too). The :class:`~flexjoint_control.task.phase_machine
     .PhaseMachine` runs on every sample stamped ≥ t₀ (decoded from the bytes already received;
     V(τ₀) from the configured law), in task time t − t₀; ``task_phase`` is published at each
     change, ``ee_reference`` and ``ee_nominal`` once per sample with its stamp. The controller
@@ -100,10 +100,11 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
 
+import flexjoint_bag as bagmod
 from flexjoint_common import contract
 from flexjoint_common.constraints import HalfPlaneSet
 from flexjoint_common.model import build_model
-from flexjoint_common.ros_io import (
+from flexjoint_common.ros.io import (
     DiagnosticsMessage,
     JointStateFields,
     contract_qos,
@@ -114,15 +115,10 @@ from flexjoint_common.ros_io import (
     task_phase_cdr,
     task_phase_qos,
 )
+from flexjoint_common.ros.throttled_log import ThrottledLog
 from flexjoint_common.schema import ConfigError
-from flexjoint_common.throttled_log import ThrottledLog
-
-from .. import bag as bagmod
-from ..controller import LAWS
-from ..recording import TOPIC_TYPES
-from ..supervisor import PhaseMachine
-from ..task import TaskPlan
-from .common import (
+from flexjoint_control.law.controllers import LAWS
+from flexjoint_control.nodes.common import (
     EXECUTORS,
     NS,
     NodeParam,
@@ -138,6 +134,8 @@ from .common import (
     run_node,
     string,
 )
+from flexjoint_control.task.phase_machine import PhaseMachine
+from flexjoint_control.task.plan import TaskPlan
 
 __all__ = ["NODE_NAME", "SupervisorNode", "main"]
 
@@ -235,7 +233,7 @@ class SupervisorNode(Node):
             raise ConfigError("bag", str(exc)) from None
         self.bag_path = self.writer.path
         reliability = s[contract.QOS_RELIABILITY_PARAM]
-        for topic, type_name in TOPIC_TYPES.items():
+        for topic, type_name in contract.TOPIC_TYPES.items():
             self.writer.create_topic(
                 topic, type_name, qos=bagmod.contract_qos(topic, reliability)
             )
@@ -249,10 +247,11 @@ class SupervisorNode(Node):
         self._end_stamp: int | None = None
         self._drain_deadline = 0
         self._finished = False
-        self.recorded = dict.fromkeys(TOPIC_TYPES, 0)
-        self.skipped_after_end = dict.fromkeys(TOPIC_TYPES, 0)
-        self.lost = dict.fromkeys(TOPIC_TYPES, 0)  # the middleware's message-lost events ...
-        self.lost_before_origin = dict.fromkeys(TOPIC_TYPES, 0)  # ... before the task started
+        self.recorded = dict.fromkeys(contract.TOPIC_TYPES, 0)
+        self.skipped_after_end = dict.fromkeys(contract.TOPIC_TYPES, 0)
+        # the middleware's message-lost events, and those before the task started
+        self.lost = dict.fromkeys(contract.TOPIC_TYPES, 0)
+        self.lost_before_origin = dict.fromkeys(contract.TOPIC_TYPES, 0)
         self.published = dict.fromkeys(_OWN, 0)
         self.counters = dict.fromkeys(
             ("samples", "samples_processed", "malformed", "bad_samples", "core_errors",
@@ -275,7 +274,7 @@ class SupervisorNode(Node):
         self._diag_msg = DiagnosticsMessage(name=NODE_NAME, hardware_id="flexjoint_control")
         depth = s["recorder_depth"]
         self._subs: dict[str, Any] = {}
-        for topic, type_name in TOPIC_TYPES.items():
+        for topic, type_name in contract.TOPIC_TYPES.items():
             if topic == contract.TASK_PHASE:
                 rqos = task_phase_qos()
                 rqos.depth = depth
@@ -292,7 +291,8 @@ class SupervisorNode(Node):
         self._next_diag = 0
         duration = f"{s['duration']:g} s" if self.duration_ns else "unlimited"
         self.get_logger().info(
-            f"ready: recording {len(TOPIC_TYPES)} topics to {self.bag_path} (log time: {clock}); "
+            f"ready: recording {len(contract.TOPIC_TYPES)} topics to {self.bag_path} "
+            f"(log time: {clock}); "
             f"duration {duration}"
         )
         if s["ready_file"]:

@@ -115,30 +115,30 @@ from flexjoint_common.config import (
     build_sections,
     default_config_path,
 )
-from flexjoint_common.ros_io import (
+from flexjoint_common.ros.io import (
     DiagnosticsMessage,
     JointStateDecoder,
     SampleSerializer,
     contract_qos,
 )
-from flexjoint_common.ros_params import (
+from flexjoint_common.ros.params import (
     check_ros_types as _check_ros_types,
 )
-from flexjoint_common.ros_params import (
+from flexjoint_common.ros.params import (
     merge_params as _merge,
 )
-from flexjoint_common.ros_params import (
+from flexjoint_common.ros.params import (
     nest_params as _nest,
 )
-from flexjoint_common.ros_params import (
+from flexjoint_common.ros.params import (
     non_ros_args as _non_ros_args,
 )
-from flexjoint_common.ros_params import (
+from flexjoint_common.ros.params import (
     params_files,
 )
-from flexjoint_common.ros_signals import STOP, init_ros
+from flexjoint_common.ros.signals import STOP, init_ros
+from flexjoint_common.ros.throttled_log import ThrottledLog
 from flexjoint_common.schema import ConfigError, read_param_file
-from flexjoint_common.throttled_log import ThrottledLog
 from flexjoint_sim.command_gate import CommandGate, Verdict
 from flexjoint_sim.config import SIM_SECTIONS, SimConfig
 from flexjoint_sim.plant import Plant
@@ -683,7 +683,7 @@ def main(args: Sequence[str] | None = None) -> int:
         except ConfigError as exc:
             return _fail(f"invalid configuration: {path}: {exc}")
     try:
-        init_ros(argv)  # our SIGINT/SIGTERM handlers (flexjoint_common.ros_signals)
+        init_ros(argv)  # our SIGINT/SIGTERM handlers (flexjoint_common.ros.signals)
     except Exception as exc:  # rcl rejects the arguments or a parameter file
         return _fail(f"invalid ROS arguments: {exc}")
     node = None

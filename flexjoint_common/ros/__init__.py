@@ -1,0 +1,1 @@
+"""rclpy helpers of both sides: message conversions, parameters, signals, environment."""

@@ -1,0 +1,50 @@
+"""SIGINT / SIGTERM for the nodes: a stop request their spin loop polls.
+
+rclpy's own handlers shut the context down from the signal, possibly while a callback is
+publishing; that publish then raises ("publisher's context is invalid") and the node dies with a
+traceback instead of closing cleanly (the supervisor must finalize its bag). The nodes therefore
+initialise rclpy without its handlers (:func:`init_ros`) and install these, which only record
+the request: the spin loop ends between callbacks, the node closes, then rclpy shuts down.
+"""
+
+from __future__ import annotations
+
+import signal
+from collections.abc import Sequence
+from types import FrameType
+
+__all__ = ["STOP", "StopRequest", "init_ros"]
+
+
+class StopRequest:
+    """Set by SIGINT or SIGTERM; ``bool(STOP)`` is True once a stop was asked for."""
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+
+    def install(self) -> None:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._on_signal)
+
+    def _on_signal(self, signum: int, frame: FrameType | None) -> None:
+        self.signum = signum
+
+    def __bool__(self) -> bool:
+        return self.signum is not None
+
+
+#: The process's stop request (one per process, as signals are).
+STOP = StopRequest()
+
+
+def init_ros(args: Sequence[str] | None) -> None:
+    """``rclpy.init`` without rclpy's signal handlers, and :data:`STOP` installed instead."""
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    from flexjoint_common.ros.env import apply_defaults
+
+    apply_defaults()  # before rclpy starts the middleware (ros_env)
+    rclpy.init(args=list(args) if args is not None else None,
+               signal_handler_options=SignalHandlerOptions.NO)  # fmt: skip
+    STOP.install()

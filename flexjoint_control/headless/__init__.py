@@ -1,0 +1,1 @@
+"""The headless diagram: plant + law + phase machine in one process, no middleware."""

@@ -1,0 +1,327 @@
+"""Headless runner: plant + controller + phase logic wired directly, no middleware.
+
+The loop is the lockstep semantics of the ROS graph: the command computed from sample k acts over
+step k → k+1 (zero-order hold), after the arm's saturation. Deterministic: the same configuration
+gives identical values.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from flexjoint_common import jit
+from flexjoint_common.constraints import HalfPlaneSet
+from flexjoint_common.model import build_model
+from flexjoint_common.sample import Sample
+from flexjoint_control.config import ControlConfig, load_control_config
+from flexjoint_control.headless import compiled_loop
+from flexjoint_control.law.controllers import LAWS, FlexibleController, RigidController
+from flexjoint_control.law.signals import Phase
+from flexjoint_control.task.phase_machine import CycleRecord, DetachRecord, PhaseMachine, PhaseState
+from flexjoint_control.task.plan import TaskPlan
+from flexjoint_sim.config import SimConfig, load_sim_config
+from flexjoint_sim.plant import Plant
+from flexjoint_sim.state import PlantState
+
+__all__ = ["RunConfig", "RunResult", "build_loop", "load_run_config", "simulate", "trace"]
+
+Array = NDArray[np.float64]
+PHASES = [p.value for p in Phase]
+
+
+@dataclass(frozen=True, slots=True)
+class RunConfig:
+    """Everything a headless run needs: the plant's and the controller's sections."""
+
+    sim: SimConfig
+    control: ControlConfig
+    path: Path | None = None
+    #: the task plan checked on load (reused by the loop: building one costs ~60 ms)
+    plan: TaskPlan | None = field(default=None, compare=False, repr=False)
+
+
+def load_run_config(path: str | Path) -> RunConfig:
+    """Load and validate every section of a parameter file, and that its task is feasible."""
+    control = load_control_config(path)
+    return RunConfig(load_sim_config(path), control, Path(path), TaskPlan.from_config(control))
+
+
+@dataclass
+class RunResult:
+    """Arrays per sample (index k at t_k = k h), event records, counters, status."""
+
+    t: Array
+    q: Array
+    dq: Array
+    theta: Array
+    dtheta: Array
+    U: Array  # applied over the step that ends at sample k (motor_states.effort)
+    U_cmd: Array  # commanded from sample k
+    V: Array
+    gap: Array
+    dgap: Array
+    lambda_: Array
+    lambda_d: Array
+    tip: Array
+    p_d: Array
+    p_nc: Array
+    phase: Array  # index into PHASES
+    cycles: list[CycleRecord]
+    detaches: list[DetachRecord]
+    transitions: list[PhaseState]
+    counters: dict[str, int] = field(default_factory=dict)
+    status: str = "ok"
+    message: str = ""
+    wall_time: float = 0.0
+
+
+class Loop:
+    """The wired blocks: plant, controller (its own model), phase machine."""
+
+    def __init__(self, cfg: RunConfig, law: str | None = None) -> None:
+        self.cfg = cfg
+        self.plant = Plant.from_config(cfg.sim)
+        cc = cfg.control
+        model = build_model(cc.arm)  # the controller's own model (MuJoCo/Pinocchio data split)
+        constraints = HalfPlaneSet.from_params(cc.constraints)
+        self.controller = LAWS[law or cc.control.law](model, constraints, cc.control)
+        plan = cfg.plan
+        if plan is None or plan.source is not cc:
+            plan = TaskPlan.from_config(cc, model)
+        self.plan = plan
+        self.machine = PhaseMachine(self.plan, cc.task, cc.control)
+        self.limit_f = tuple(float(x) for x in cc.arm.torque_limit)
+        self.limit = np.array(self.limit_f)
+        self.state = self.plant.initial_state(cfg.sim.arm.initial)
+        self.sample: Sample = self.plant.sample(self.state)
+        self.saturated = 0
+
+    def command(self, sample: Sample):
+        ctrl = self.controller
+        ref = self.machine.update(sample, lambda r: ctrl.compute(sample, r).V)
+        return ref, ctrl.compute(sample, ref)
+
+    def advance(self, U: Array):
+        """Step k → k+1 under U after the arm's saturation |U_i| ≤ torque_limit_i."""
+        u = U.tolist()
+        U_sat = [min(max(x, -lim), lim) for x, lim in zip(u, self.limit_f, strict=True)]
+        if U_sat != u:
+            self.saturated += 1
+            U = np.array(U_sat)
+        result = self.plant.step(self.state, U)
+        self.state = result.state
+        self.sample = self.plant.sample(self.state, result)
+        return result
+
+
+    # -- the compiled loop (compiled_loop.run_samples) ------------------------------------------
+    def compiled_supported(self) -> bool:
+        """Whether :func:`.compiled_loop.run_samples` can run this loop's samples."""
+        plant, ctrl = self.plant, self.controller
+        return (
+            jit.ENABLED
+            and plant.kernel is not None
+            and plant.model.n == 2
+            and getattr(ctrl, "kernel", None) is not None
+            and ctrl.kernel.gains is ctrl.gains
+            and type(ctrl) in (FlexibleController, RigidController)
+        )
+
+    def phase_arguments(self) -> tuple | None:
+        """The arguments of :func:`.compiled_loop.run_samples` for the samples from the current
+        one on (but the run's arrays); None if the next sample needs the interpreted machine."""
+        num = self.machine.numeric(self.sample.t)
+        if num is None or num.force_set.shape[0] > 2:
+            return None
+        plan = self.plan
+        return (
+            *self.plant.kernel.compiled_arguments, self.plant.contact_bits(self.state.contact),
+            self.limit,
+            *self.controller.kernel.compiled_arguments,
+            type(self.controller) is RigidController, compiled_loop.LAW_CODES[num.law],
+            num.force_set, plan.circle_data, plan.polygon.data, *num.segment, plan.model.l1,
+            plan.model.l2, float(plan.elbow), *num.lambda_args, *num.guards, num.phase_index,
+        )  # fmt: skip
+
+    def resync(self, k: int, rows: dict[str, Any], held: int) -> None:
+        """State and sample k from row k of the run's arrays (after compiled samples)."""
+        t = float(rows["t"][k])
+        contact = self.plant.contact_memory(held)
+
+        def row(key: str) -> Array:
+            a = rows[key][k].copy()
+            a.setflags(write=False)
+            return a
+
+        q, dq, theta, dtheta = row("q"), row("dq"), row("theta"), row("dtheta")
+        self.state = PlantState(t, q, dq, theta, dtheta, contact)
+        self.sample = Sample(t, q, dq, row("tau"), theta, dtheta, row("U"), row("gap"),
+                             row("dgap"), row("lambda_"), row("wrench"))  # fmt: skip
+
+
+def build_loop(cfg: RunConfig, law: str | None = None) -> Loop:
+    return Loop(cfg, law)
+
+
+def trace(cfg: RunConfig, duration: float, law: str | None = None) -> Iterator[tuple]:
+    """The closed loop sample by sample, (sample, reference, command, phase changed), for tests
+    and benchmarks; stops early on a non-finite command."""
+    loop = Loop(cfg, law)
+    n_trans = 0
+    for _ in range(math.floor(duration / cfg.sim.integrator.h + 1e-9)):
+        s = loop.sample
+        ref, cmd = loop.command(s)
+        changed = len(loop.machine.transitions) != n_trans
+        n_trans = len(loop.machine.transitions)
+        yield s, ref, cmd, changed
+        if not np.all(np.isfinite(cmd.U)):
+            return
+        loop.advance(cmd.U)
+
+
+def simulate(
+    cfg: RunConfig,
+    duration: float,
+    *,
+    law: str | None = None,
+    progress: bool = False,
+    sink: Any = None,
+    compiled: bool | None = None,
+) -> RunResult:
+    """Run plant + controller + phase logic for ``duration`` seconds (lockstep semantics).
+
+    ``sink`` (optional), e.g. a bag recorder, is bound to the per-sample arrays
+    (``sink.bind(rows)``) and told ``sink.write_step(k, stamp_ns, phase_state, changed)`` once
+    row k is complete, or ``sink.write_steps(k0, k1)`` once rows k0 … k1 − 1 are, none of them
+    changing the phase.
+
+    ``compiled`` (default: when numba is enabled and the kernels cover the model): the samples
+    on which the phase machine changes nothing run in :func:`.compiled_loop.run_samples`, the
+    others in the interpreted body below; both evaluate the same functions, so the values are
+    those of ``compiled=False`` bit for bit (test/test_jit.py).
+    """
+    loop = Loop(cfg, law)
+    h = cfg.sim.integrator.h
+    n = math.floor(duration / h + 1e-9)
+    nj, m = loop.plant.model.n, loop.plant.constraints.m
+    rec = {k: np.zeros((n + 1, nj)) for k in ("q", "dq", "theta", "dtheta", "U", "U_cmd")}
+    rec.update({k: np.zeros((n + 1, m)) for k in ("gap", "dgap", "lambda_", "lambda_d")})
+    rec.update({k: np.zeros((n + 1, 2)) for k in ("tip", "p_d", "p_nc")})
+    t_arr = np.zeros(n + 1)
+    V = np.zeros(n + 1)
+    stamp_a = np.zeros(n + 1, dtype=np.int64)
+    tau_a, wrench_a = np.zeros((n + 1, nj)), np.zeros((n + 1, 2))
+    if sink is not None:
+        sink.bind({**rec, "stamp": stamp_a, "tau": tau_a, "wrench": wrench_a, "V": V})
+    phase = np.zeros(n + 1, dtype=np.int8)
+    status, message = "ok", ""
+    wall0 = time.perf_counter()
+    last_report = wall0
+    n_trans = 0
+    k = 0
+    q_a, dq_a, th_a, dth_a = rec["q"], rec["dq"], rec["theta"], rec["dtheta"]
+    U_a, Uc_a, gap_a, dgap_a = rec["U"], rec["U_cmd"], rec["gap"], rec["dgap"]
+    lam_a, lamd_a, pd_a, pnc_a = rec["lambda_"], rec["lambda_d"], rec["p_d"], rec["p_nc"]
+    machine = loop.machine
+    phase_index = {p: i for i, p in enumerate(PHASES)}
+    rows = {**rec, "t": t_arr, "V": V, "phase": phase, "stamp": stamp_a, "tau": tau_a,
+            "wrench": wrench_a}  # fmt: skip
+    fast = loop.compiled_supported() if compiled is None else compiled
+    if fast and not loop.compiled_supported():
+        raise ValueError("simulate(compiled=True): numba is not enabled or no kernel covers "
+                         "this model")
+    h_ns = loop.plant.h_ns
+    k = 0
+    while k <= n:
+        s = loop.sample  # sample k's states: row k (the command part follows)
+        t_arr[k] = s.t
+        q_a[k], dq_a[k], th_a[k], dth_a[k] = s.q, s.dq, s.theta, s.dtheta
+        U_a[k], gap_a[k], dgap_a[k], lam_a[k] = s.U, s.gap, s.dgap, s.lambda_
+        stamp_a[k], tau_a[k], wrench_a[k] = s.stamp_ns, s.tau_spring, s.wrench
+        if fast and k > 0 and (args := loop.phase_arguments()) is not None:
+            k_stop, reason, held, sat = compiled_loop.run_samples(
+                k, n, h_ns, loop.plant.inv_h, *args, t_arr, q_a, dq_a, th_a, dth_a, U_a, Uc_a,
+                V, gap_a, dgap_a, lam_a, lamd_a, pd_a, pnc_a, phase, stamp_a, tau_a, wrench_a,
+            )  # fmt: skip
+            loop.saturated += sat
+            done = reason in (compiled_loop.DONE, compiled_loop.NON_FINITE)
+            if sink is not None:
+                sink.saturated = loop.saturated
+                sink.write_steps(k, k_stop + 1 if done else k_stop)
+            if k_stop > k:
+                loop.resync(k_stop, rows, held)
+                k = k_stop
+                s = loop.sample
+            if reason == compiled_loop.NON_FINITE:
+                status, message = "error", f"non-finite command at t = {s.t:.4f} s"
+                break
+            if done:
+                break
+            if progress and time.perf_counter() - last_report > 0.5:
+                last_report = time.perf_counter()
+                _progress(k / n, s.t, duration)
+        ref, cmd = loop.command(s)
+        Uc_a[k], lamd_a[k], pd_a[k], pnc_a[k] = cmd.U, cmd.lambda_d, ref.p_d, ref.p_nc
+        V[k] = cmd.V
+        phase[k] = phase_index[machine.phase.value]
+        changed = len(machine.transitions) != n_trans
+        if sink is not None:
+            sink.saturated = loop.saturated  # the arm's commands_saturated, for diagnostics
+            sink.write_step(k, s.stamp_ns, machine.state(s.t) if changed or k == 0 else None,
+                            changed)
+        n_trans = len(machine.transitions)
+        if not (math.isfinite(cmd.V) and all(map(math.isfinite, cmd.U.tolist()))):
+            status, message = "error", f"non-finite command at t = {s.t:.4f} s"
+            break
+        if k == n:
+            break
+        loop.advance(cmd.U)
+        k += 1
+        if progress and time.perf_counter() - last_report > 0.5:
+            last_report = time.perf_counter()
+            _progress(k / n, s.t, duration)
+    if progress:
+        _progress(1.0, duration, duration)
+        sys.stderr.write("\n")
+    last = k + 1
+    rec["tip"][:last] = loop.plant.model.tips(q_a[:last])
+    out = {key: val[:last] for key, val in rec.items()}
+    return RunResult(
+        t=t_arr[:last],
+        V=V[:last],
+        phase=phase[:last],
+        cycles=loop.machine.cycles,
+        detaches=loop.machine.detaches,
+        transitions=loop.machine.transitions,
+        counters={"steps": last - 1, "saturated_commands": loop.saturated,
+                  "rounds": int((t_arr[last - 1] + 1e-9) // loop.plan.period)},
+        status=status,
+        message=message,
+        wall_time=time.perf_counter() - wall0,
+        **out,
+    )
+
+
+def _warm_up() -> None:
+    """Compile (or load) every kernel with the types a run uses: one period of the default
+    task, every phase (:func:`flexjoint_common.jit.warm_up`)."""
+    from flexjoint_common.config import default_config_path
+
+    cfg = load_run_config(default_config_path())
+    simulate(cfg, cfg.plan.period * 1.2 if cfg.plan is not None else 12.0)
+
+
+def _progress(frac: float, t: float, duration: float) -> None:
+    width = 30
+    done = int(frac * width)
+    sys.stderr.write(f"\r[{'#' * done}{'.' * (width - done)}] t = {t:6.2f} / {duration:.2f} s")
+    sys.stderr.flush()

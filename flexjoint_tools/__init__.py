@@ -1,0 +1,1 @@
+"""Command-line tools: CLI, bring-up, driver check, report, replay."""

@@ -1,0 +1,479 @@
+"""``flexjoint bringup``: the ROS graph as separate processes, a stand-in for ``ros2 launch``.
+
+Starts the supervisor (recorder and phase logic) and waits until it is ready (its
+``ready_file``), then the simulator (unless ``--arm external``: a driver or simulator already
+runs), then the controller, each ``python -m <module> --ros-args --params-file CONFIG -p ...``
+with the same parameter file; discovery is restricted to this machine by default
+(``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``). It waits for the supervisor to end the run
+(``duration`` of task time after the origin; lockstep runs as fast as the nodes go, realtime
+takes wall time), with a wall-clock safety timeout, then stops the others (SIGINT, then SIGTERM,
+then SIGKILL after timeouts; the arm first, so that the controller never leaves it commanding
+nothing), and prints where the bag is and a summary: messages per topic, the task's phases, the
+arm's last diagnostics (state, overruns, missed commands) and the controller's counters. Exit
+status 0 if every node ended cleanly and the bag is finalized, 1 if a node failed, 2 for an
+invalid configuration (the node's message is printed).
+
+The node logs go to ``BAG.log/<node>.log``. This module imports neither ROS nor flexjoint_sim:
+it only starts processes and reads the supervisor's summary (``BAG/supervisor.json``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import ctypes
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+from flexjoint_common.config import default_config_path
+from flexjoint_common.schema import ConfigError
+
+__all__ = ["BringupResult", "Node", "add_arguments", "bringup", "run"]
+
+MODULES = {
+    "supervisor": "flexjoint_control.nodes.supervisor",
+    "simulator": "flexjoint_sim.nodes.simulator",
+    "controller": "flexjoint_control.nodes.controller",
+}
+READY_TIMEOUT = 60.0  # s for the supervisor to be ready (Python + rclpy start-up, loaded CI)
+STOP_TIMEOUTS = (10.0, 5.0, 5.0)  # s after SIGINT, SIGTERM, SIGKILL
+EXIT_CONFIG = 2
+#: Default SCHED_FIFO priority of the arm and the controller in realtime (as ros2_control's
+#: ``thread_priority``).
+REALTIME_PRIORITY = 50
+#: The recorder (supervisor) runs this much lower, still SCHED_FIFO: it never delays the arm or
+#: the controller, and other work on the machine cannot starve its middleware threads (at normal
+#: scheduling, a loaded 2-core machine made it lose hundreds of messages per minute: its shared
+#: memory port overflowed while its receive thread waited for a CPU; bench/realtime_loop.py).
+RECORDER_PRIORITY_OFFSET = 10
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", type=Path, default=None,
+                   help="ROS 2 parameter file for every node (default: config/paper.yaml)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one parameter of the file (repeatable; VALUE is YAML)")
+    p.add_argument("--duration", type=float, default=60.0,
+                   help="task time to record after the origin [s] (60; 0: until Ctrl-C)")
+    p.add_argument("--bag", type=Path, default=None,
+                   help="bag directory to write (default runs/bringup_<time>)")
+    p.add_argument("--mode", choices=("realtime", "lockstep"), default=None,
+                   help="simulator.mode (default: the configuration's)")
+    p.add_argument("--controller", choices=("flexible", "rigid"), default=None,
+                   help="control.law (default: the configuration's)")
+    p.add_argument("--arm", choices=("sim", "external"), default="sim",
+                   help="start the simulator (sim) or use an arm already publishing (external)")
+    p.add_argument("--domain-id", type=int, default=None,
+                   help="ROS_DOMAIN_ID of the nodes (default: the environment's)")
+    p.add_argument("--discovery-range", choices=("localhost", "subnet", "system_default"),
+                   default="localhost",
+                   help="ROS_AUTOMATIC_DISCOVERY_RANGE of the nodes (default localhost, whatever "
+                   "the environment says; ROS_STATIC_PEERS passes through)")
+    p.add_argument("--timeout", type=float, default=None,
+                   help="wall-clock safety timeout [s] (default 60 + 3 x duration)")
+    p.add_argument("--priority", type=int, default=None,
+                   help="realtime: SCHED_FIFO priority of the simulator and controller "
+                   f"processes (default {REALTIME_PRIORITY} if allowed; 0: normal scheduling); "
+                   f"the supervisor gets {RECORDER_PRIORITY_OFFSET} less (at least 1)")
+
+
+@dataclass
+class Node:
+    """One node process and its log."""
+
+    name: str
+    proc: subprocess.Popen
+    log_path: Path
+    log: TextIO
+    returncode: int | None = None
+    stopped_by: str = ""  # the signal that ended it, if bring-up had to send one
+
+    def poll(self) -> int | None:
+        if self.returncode is None:
+            self.returncode = self.proc.poll()
+        return self.returncode
+
+    def tail(self, lines: int = 20) -> str:
+        if not self.log.closed:  # stop_all closed it: a failed run's report reads the file
+            self.log.flush()
+        try:
+            text = self.log_path.read_text(errors="replace")
+        except OSError:
+            return ""
+        return "\n".join(text.splitlines()[-lines:])
+
+
+@dataclass
+class BringupResult:
+    """What a bring-up did: exit status, bag, the supervisor's summary, the nodes' status."""
+
+    status: int
+    bag: Path
+    summary: dict[str, Any] = field(default_factory=dict)
+    nodes: dict[str, int | None] = field(default_factory=dict)
+    controller_final: dict[str, Any] = field(default_factory=dict)
+    message: str = ""
+    wall_time: float = 0.0
+    cpu_seconds: dict[str, float] = field(default_factory=dict)  # utime + stime, whole life
+    cpu_run_seconds: dict[str, float] = field(default_factory=dict)  # from the origin to the end
+    run_wall_time: float = 0.0  # s of wall time from the origin to the end (about)
+
+
+def _preexec(priority: int) -> Any:
+    """preexec_fn: SIGTERM when bring-up dies (Linux); SCHED_FIFO ``priority`` (> 0) for the
+    whole process (set before exec, so every thread it starts inherits it), if allowed."""
+
+    def setup() -> None:
+        with contextlib.suppress(OSError, AttributeError):
+            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM, 0, 0, 0)  # PDEATHSIG
+        if priority > 0:
+            with contextlib.suppress(OSError, AttributeError):
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+
+    return setup
+
+
+def _is_fifo(pid: int) -> bool:
+    try:
+        return os.sched_getscheduler(pid) == os.SCHED_FIFO
+    except (OSError, AttributeError):
+        return False
+
+
+def _cpu_seconds(pid: int) -> float | None:
+    """utime + stime of a live process (Linux /proc)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+class _Launcher:
+    def __init__(self, config: Path, params: list[str], env: dict[str, str], log_dir: Path):
+        self.config = config
+        self.params = params
+        self.env = env
+        self.log_dir = log_dir
+        self.nodes: dict[str, Node] = {}
+        self.cpu: dict[str, float] = {}
+        self.cpu_at_origin: dict[str, float] | None = None
+        self.origin_wall = 0.0
+        self.end_wall = 0.0
+
+    def start(self, name: str, extra: list[str], priority: int = 0) -> Node:
+        cmd = [sys.executable, "-m", MODULES[name], "--ros-args", "--params-file",
+               str(self.config)]  # fmt: skip
+        for p in self.params + extra:
+            cmd += ["-p", p]
+        log_path = self.log_dir / f"{name}.log"
+        log = open(log_path, "w")  # closed in stop_all
+        log.write(" ".join(cmd) + "\n")
+        log.flush()
+        proc = subprocess.Popen(
+            cmd, stdout=log, stderr=subprocess.STDOUT, env=self.env, text=True,
+            preexec_fn=_preexec(priority),
+        )  # fmt: skip
+        node = self.nodes[name] = Node(name, proc, log_path, log)
+        return node
+
+    def sample_cpu(self) -> None:
+        for name, node in self.nodes.items():
+            if node.poll() is None:
+                cpu = _cpu_seconds(node.proc.pid)
+                if cpu is not None:
+                    self.cpu[name] = cpu
+
+    def stop(self, node: Node) -> None:
+        if node.poll() is not None:
+            return
+        self.sample_cpu()
+        for sig, timeout in zip(
+            (signal.SIGINT, signal.SIGTERM, signal.SIGKILL), STOP_TIMEOUTS, strict=True
+        ):
+            with contextlib.suppress(ProcessLookupError):
+                node.proc.send_signal(sig)
+            try:
+                node.returncode = node.proc.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                continue
+            if sig != signal.SIGINT:
+                node.stopped_by = signal.Signals(sig).name
+            return
+
+    def stop_all(self, order: tuple[str, ...]) -> None:
+        for name in order:
+            node = self.nodes.get(name)
+            if node is not None:
+                self.stop(node)
+        for node in self.nodes.values():
+            node.log.close()
+
+
+def _mode_of(config: Path, mode: str | None) -> str:
+    """``simulator.mode`` the arm will run in (``mode`` wins over the file's)."""
+    if mode is not None:
+        return mode
+    with contextlib.suppress(ConfigError, AttributeError, TypeError):
+        from flexjoint_common.schema import read_param_file
+
+        return str((read_param_file(config).get("simulator") or {}).get("mode", "realtime"))
+    return "realtime"
+
+
+def _sched(node: Node, priority: int) -> str:
+    if priority <= 0:
+        return ""
+    time.sleep(0.01)  # the child sets its policy before exec
+    if _is_fifo(node.proc.pid):
+        return f", SCHED_FIFO {priority}"
+    return ", normal scheduling: SCHED_FIFO refused by the OS"
+
+
+def _controller_final(node: Node | None) -> dict[str, Any]:
+    if node is None:
+        return {}
+    try:
+        text = node.log_path.read_text(errors="replace")
+    except OSError:
+        return {}
+    for line in reversed(text.splitlines()):
+        if line.startswith("controller: final "):
+            with contextlib.suppress(ValueError):
+                return json.loads(line[len("controller: final ") :])
+    return {}
+
+
+def _config_error(node: Node) -> str:
+    """The node's 'invalid configuration' line, if it exited with status 2."""
+    for line in node.tail(40).splitlines():
+        if "invalid configuration" in line or "invalid ROS arguments" in line:
+            return line.strip()
+    return node.tail(5)
+
+
+def bringup(
+    config: Path | None = None,
+    *,
+    duration: float = 60.0,
+    bag: Path | None = None,
+    mode: str | None = None,
+    law: str | None = None,
+    arm: str = "sim",
+    domain_id: int | None = None,
+    discovery_range: str = "localhost",
+    timeout: float | None = None,
+    priority: int | None = None,
+    extra_params: dict[str, list[str]] | None = None,
+    out: TextIO | None = None,
+) -> BringupResult:
+    """Run the graph; the result holds the exit status (0 ok, 1 a node failed, 2 config).
+
+    ``priority``: SCHED_FIFO priority of the simulator and controller processes (None: 50 in
+    realtime when the configuration or ``mode`` says realtime, if the OS allows it; 0 never);
+    the supervisor's is ``RECORDER_PRIORITY_OFFSET`` lower (at least 1), 0 when ``priority`` is.
+    ``extra_params`` maps a node name to further ``-p`` parameters.
+    """
+    t_start = time.monotonic()
+
+    def say(text: str) -> None:
+        if out is not None:
+            print(text, file=out, flush=True)
+
+    if duration < 0:
+        raise ConfigError("--duration", f"must be >= 0, got {duration:g}")
+    if domain_id is not None and not 0 <= domain_id <= 232:
+        raise ConfigError("--domain-id", f"must be in 0..232, got {domain_id}")
+    config = Path(config) if config is not None else default_config_path()
+    if not config.is_file():
+        raise ConfigError("--config", f"no such file: {config}")
+    bag = Path(bag) if bag is not None else Path("runs") / time.strftime("bringup_%Y%m%d_%H%M%S")
+    bag = bag.absolute()
+    if bag.exists():
+        raise ConfigError("--bag", f"{bag} already exists")
+    log_dir = bag.with_name(bag.name + ".log")
+    if log_dir.exists() and not log_dir.is_dir():
+        raise ConfigError("--bag", f"the nodes' log directory {log_dir} exists and is not a "
+                          "directory (choose another bag name)")  # fmt: skip
+    try:
+        log_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError("--bag", f"cannot create the nodes' log directory {log_dir}: "
+                          f"{exc.strerror}") from None  # fmt: skip
+    env = dict(os.environ)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = discovery_range.upper()
+    env.pop("ROS_LOCALHOST_ONLY", None)  # deprecated; conflicts with the range
+    if domain_id is not None:
+        env["ROS_DOMAIN_ID"] = str(domain_id)
+    params: list[str] = []
+    if mode is not None:
+        params.append(f"simulator.mode:={mode}")
+    extra = {k: list(v) for k, v in (extra_params or {}).items()}
+    law_param = [f"control.law:={law}"] if law is not None else []
+    if timeout is None:
+        timeout = 60.0 + 3.0 * duration if duration > 0 else float("inf")
+    if priority is None:
+        priority = REALTIME_PRIORITY if _mode_of(config, mode) == "realtime" else 0
+    if not 0 <= priority <= 99:
+        raise ConfigError("--priority", f"must be in 0..99, got {priority}")
+
+    launcher = _Launcher(config, params, env, log_dir)
+    fd, ready = tempfile.mkstemp(prefix="flexjoint_ready_", suffix=".json")
+    os.close(fd)
+    os.unlink(ready)
+    result = BringupResult(1, bag)
+    order = ("simulator", "controller", "supervisor")
+    try:
+        sup_priority = max(priority - RECORDER_PRIORITY_OFFSET, 1) if priority > 0 else 0
+        sup = launcher.start("supervisor", [f"bag:={bag}", f"duration:={float(duration)!r}",
+                                            f"ready_file:={ready}", *law_param,
+                                            *extra.get("supervisor", [])],
+                             sup_priority)  # fmt: skip
+        deadline = time.monotonic() + READY_TIMEOUT
+        while not os.path.exists(ready):
+            if sup.poll() is not None:
+                result.status = EXIT_CONFIG if sup.returncode == EXIT_CONFIG else 1
+                result.message = f"supervisor exited ({sup.returncode}): {_config_error(sup)}"
+                return result
+            if time.monotonic() > deadline:
+                result.message = f"supervisor not ready after {READY_TIMEOUT:g} s"
+                return result
+            time.sleep(0.02)
+        say(f"supervisor ready (pid {sup.proc.pid}{_sched(sup, sup_priority)}): recording to {bag}")
+        if arm == "sim":
+            sim = launcher.start("simulator", extra.get("simulator", []), priority)
+            say(f"simulator started (pid {sim.proc.pid}{_sched(sim, priority)})")
+        ctl = launcher.start("controller", [*law_param, *extra.get("controller", [])], priority)
+        say(f"controller started (pid {ctl.proc.pid}{_sched(ctl, priority)}); logs in {log_dir}")
+        wall_deadline = time.monotonic() + timeout
+        failed = ""
+        while sup.poll() is None:
+            for node in launcher.nodes.values():
+                if node is not sup and node.poll() is not None:
+                    failed = f"{node.name} exited ({node.returncode}) during the run"
+                    break
+            if failed:
+                break
+            if time.monotonic() > wall_deadline:
+                failed = f"safety timeout: the run took longer than {timeout:g} s of wall time"
+                break
+            launcher.sample_cpu()
+            if launcher.cpu_at_origin is None and "origin t0" in sup.tail(200):
+                launcher.cpu_at_origin = dict(launcher.cpu)
+                launcher.origin_wall = time.monotonic()
+            time.sleep(0.05)
+        launcher.end_wall = time.monotonic()
+        if failed:
+            result.message = failed
+            for node in launcher.nodes.values():
+                if node.returncode == EXIT_CONFIG:
+                    result.status = EXIT_CONFIG
+                    result.message = f"{node.name}: {_config_error(node)}"
+        elif sup.returncode != 0:
+            result.message = f"supervisor exited ({sup.returncode})"
+        else:
+            result.status = 0
+    except KeyboardInterrupt:
+        result.message = "interrupted"
+        result.status = 130
+    finally:
+        launcher.stop_all(order)
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(ready)
+    result.nodes = {n: node.returncode for n, node in launcher.nodes.items()}
+    for name, node in launcher.nodes.items():
+        if node.returncode not in (0, None) or node.stopped_by:
+            if result.status == 0:
+                result.status = 1
+                result.message = (
+                    f"{name} did not stop cleanly (exit {node.returncode}"
+                    + (f", needed {node.stopped_by}" if node.stopped_by else "")
+                    + ")"
+                )
+    result.controller_final = _controller_final(launcher.nodes.get("controller"))
+    with contextlib.suppress(OSError, ValueError):
+        result.summary = json.loads((bag / "supervisor.json").read_text())
+    if result.status == 0 and not result.summary.get("complete"):
+        result.status = 1
+        result.message = "the supervisor's summary is missing or incomplete"
+    result.cpu_seconds = dict(launcher.cpu)
+    if launcher.cpu_at_origin is not None:
+        result.cpu_run_seconds = {
+            n: v - launcher.cpu_at_origin.get(n, 0.0) for n, v in launcher.cpu.items()
+        }
+        result.run_wall_time = max(launcher.end_wall - launcher.origin_wall, 0.0)
+    result.wall_time = time.monotonic() - t_start
+    if result.status not in (0, EXIT_CONFIG, 130):
+        for node in launcher.nodes.values():
+            say(f"--- {node.name} ({node.log_path}):\n{node.tail()}")
+    return result
+
+
+def print_summary(res: BringupResult, out: TextIO = sys.stdout) -> None:
+    s = res.summary
+
+    def pr(*a: Any) -> None:
+        print(*a, file=out)
+
+    pr(f"bag: {res.bag}" + ("" if s.get("complete") else " (incomplete)"))
+    if res.message:
+        pr(f"status: {res.message}")
+    rec = s.get("recorded", {})
+    if rec:
+        pr("messages: " + ", ".join(f"{t} {n}" for t, n in rec.items()))
+    transitions = s.get("transitions", [])
+    if transitions:
+        last = transitions[-1]
+        pr(f"phases: {len(transitions)} changes, last {last.get('phase')} at t = "
+           f"{last.get('task_time', 0.0):.3f} s (task time after the origin)")  # fmt: skip
+    for c in s.get("cycles", []):
+        t0 = "-" if c.get("t_0") is None else f"{c['t_0']:.3f}"
+        tf = "-" if c.get("t_f") is None else f"{c['t_f']:.3f}"
+        pr(f"  cycle {c['k']:2d} {'+'.join(c['added']):6s} tau_0 {c['tau_0']:7.3f}  t_0 "
+           f"{t0:>8s}  t_f {tf:>8s}  V(tau_0) {c['V_tau_0']:.3e}")  # fmt: skip
+    arm = s.get("last_diagnostics", {}).get("arm")
+    if arm:
+        keys = ("state", "fault_reason", "overruns", "commands_missed", "commands_rejected",
+                "commands_saturated", "steps", "rate_hz", "command_latency_p99_us")  # fmt: skip
+        pr("arm (last diagnostics): " + ", ".join(f"{k} {arm[k]}" for k in keys
+                                                 if arm.get(k, "") != ""))  # fmt: skip
+    c = res.controller_final
+    if c:
+        keys = ("commands_published", "phase_agreements", "phase_disagreements",
+                "incomplete_samples_dropped", "non_finite", "stale_events", "resets")
+        pr("controller: " + ", ".join(f"{k} {c.get(k)}" for k in keys))
+    if res.cpu_seconds:
+        pr(f"wall {res.wall_time:.1f} s, cpu " + ", ".join(
+            f"{n} {v:.1f} s" for n, v in res.cpu_seconds.items()))  # fmt: skip
+
+
+def run(args: argparse.Namespace) -> int:
+    """The ``flexjoint bringup`` subcommand."""
+    config = args.config
+    if args.set:
+        from flexjoint_common.overrides import apply_overrides
+
+        config = apply_overrides(config if config is not None else default_config_path(),
+                                 args.set)  # fmt: skip
+    if config is not None:  # validate up front: a clear message before any process starts
+        from flexjoint_control.config import load_control_config
+        from flexjoint_control.task.plan import TaskPlan
+
+        TaskPlan.from_config(load_control_config(config))
+    res = bringup(
+        config, duration=args.duration, bag=args.bag, mode=args.mode, law=args.controller,
+        arm=args.arm, domain_id=args.domain_id, discovery_range=args.discovery_range,
+        timeout=args.timeout, priority=args.priority, out=sys.stdout,
+    )  # fmt: skip
+    print_summary(res)
+    if res.status == EXIT_CONFIG:
+        print(f"flexjoint bringup: configuration error: {res.message}", file=sys.stderr)
+    return res.status
