@@ -52,10 +52,13 @@
       ramp_duration: 0.3              # (18): C_1 = nu_h / ramp_duration
       takeoff_duration: 0.3           # epsilon of (19) [s]
       takeoff_acceleration: 0.5       # a of (19) [m/s^2]
+      transition_timeout: 2.0         # bound on I_k = [tau_0, t_f] (Prop. 1 (a)) [s]
+      transition_fallback: constrained  # at the bound: plastic closure (constrained) | abort
       detection:
         impact_gap: 1.0e-6
         impact_force: 1.0e-6
         settle_gap: 1.0e-6
         settle_velocity: 1.0e-4
-        settle_dwell: 0.02
+        settle_dwell: 0.02            # after the sample that closed the contact [s]
+        settle_force_ratio: 0.7       # over the dwell: min lambda_i >= this * max lambda_i
         release_force: 0.05

@@ -64,7 +64,17 @@ class DetectionParams:
         1e-6, doc="t_f: gap <= this (a penetration is settled)", unit="m", gt=0.0
     )
     settle_velocity: float = param(1e-4, doc="t_f: |ġ| <= this", unit="m/s", gt=0.0)
-    settle_dwell: float = param(0.02, doc="t_f: conditions held this long", unit="s", ge=0.0)
+    settle_dwell: float = param(
+        0.02, doc="t_f: conditions held this long, from the sample after the last percussion",
+        unit="s", ge=0.0,
+    )
+    settle_force_ratio: float = param(
+        0.7,
+        doc="t_f: over the dwell each λ_i of B' stays >= this fraction of its maximum (a force "
+        "still swinging with the motor-spring transient restarts the dwell); 0: λ > "
+        "impact_force only",
+        ge=0.0, lt=1.0,
+    )
     release_force: float = param(
         0.05, doc="t_d: measured λ_h below this once the ramp (18) has ended", unit="N", ge=0.0
     )
@@ -100,6 +110,19 @@ class TaskParams:
     takeoff_duration: float = param(0.3, doc="ε of (19): take-off blend length", unit="s", gt=0.0)
     takeoff_acceleration: float = param(
         0.5, doc="a of (19): initial normal acceleration of the take-off", unit="m/s^2", gt=0.0
+    )
+    transition_timeout: float = param(
+        2.0,
+        doc="bound on the length of I_k = [τ₀, t_f] (Prop. 1 (a)); at the bound the "
+        "transition_fallback applies",
+        unit="s", gt=0.0,
+    )
+    transition_fallback: str = param(
+        "constrained",
+        doc="at the bound, an impact phase is closed as a plastic impact and the constrained "
+        "law takes over (constrained: run status 'timeout'), or the task stops (abort: "
+        "'stuck'); an approach without impact always stops",
+        choices=("constrained", "abort"),
     )
     detection: DetectionParams = param(DetectionParams(), doc="transition detection thresholds")
 

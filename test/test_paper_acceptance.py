@@ -84,6 +84,41 @@ def test_V_nonincreasing_on_free_and_constrained_phases(paper_run):
         assert dV.max(initial=0.0) <= FLOOR_V_STEP, (name, res.t[a], dV.max())
 
 
+def test_no_V_jump_on_free_or_constrained_phases_in_any_round(paper_run):
+    """Round 0 included (issue 12): t_f is the end of the impact accumulation, so no impact
+    lands on the constrained law and V never rises within a free or constrained phase by more
+    than 1e-7 + 1e-3 V (the switch at a phase's first sample is the paper's jump). Before t_f
+    required a force band over the dwell, round 0 had 47 such samples (V 0.034 -> 0.61 on the
+    floor: a re-impact 40 ms after a t_f declared on a contact force falling to zero)."""
+    res, _, _ = paper_run
+    ph, V = res.phase, res.V
+    keep = np.isin(ph[1:], [PHASES.index("free"), PHASES.index("constrained")])
+    same = ph[1:] == ph[:-1]
+    rise = V[1:] - V[:-1] - (1e-7 + 1e-3 * V[:-1])
+    bad = np.flatnonzero(keep & same & (rise > 0.0)) + 1
+    assert bad.size == 0, [(float(res.t[k]), PHASES[ph[k]], float(V[k - 1]), float(V[k]))
+                           for k in bad[:5]]
+
+
+def test_t_f_on_a_held_force(paper_run):
+    """Over the dwell before each t_f the tip is at rest on B' with every λ_i within
+    settle_force_ratio of its maximum, none of it the sample that closed the contact."""
+    res, _, cfg = paper_run
+    det = cfg.control.task.detection
+    h = cfg.sim.integrator.h
+    n = round(det.settle_dwell / h)
+    names = cfg.control.constraints.names
+    for c in res.cycles:
+        kf = round(c.t_f / h)
+        assert not c.timed_out
+        active = next(s.active for s in res.transitions
+                      if s.stamp == c.t_f and s.phase.value == "constrained")
+        for i in (names.index(a) for a in active):
+            lam = res.lambda_[kf - n : kf + 1, i]
+            assert lam.min() > 0.0 and lam.min() >= det.settle_force_ratio * lam.max(), (c.k, lam)
+            assert np.all(np.abs(res.dgap[kf - n - 1 : kf + 1, i]) <= det.settle_velocity)
+
+
 def test_theorem1_V_tau0_bounded_not_increasing(paper_run):
     res, _, _ = paper_run
     for added in (("floor",), ("wall",)):

@@ -79,6 +79,8 @@ class RunResult:
     detaches: list[DetachRecord]
     transitions: list[PhaseState]
     counters: dict[str, int] = field(default_factory=dict)
+    #: ok; timeout (a t_f forced at the bound on I_k, the task went on); stuck (the task stopped
+    #: in a phase it could not leave); error (non-finite command)
     status: str = "ok"
     message: str = ""
     wall_time: float = 0.0
@@ -282,6 +284,9 @@ def simulate(
         if not (math.isfinite(cmd.V) and all(map(math.isfinite, cmd.U.tolist()))):
             status, message = "error", f"non-finite command at t = {s.t:.4f} s"
             break
+        if machine.failure:  # the task cannot leave its phase (PhaseMachine.failure)
+            status, message = "stuck", f"{machine.failure}; run stopped at t = {s.t:.3f} s"
+            break
         if k == n:
             break
         loop.advance(cmd.U)
@@ -292,6 +297,10 @@ def simulate(
     if progress:
         _progress(1.0, duration, duration)
         sys.stderr.write("\n")
+    if status == "ok" and machine.timeouts:  # the task went on, but not as (3) says
+        more = len(machine.timeouts) - 1
+        status = "timeout"
+        message = machine.timeouts[0] + (f" (and {more} more)" if more else "")
     last = k + 1
     rec["tip"][:last] = loop.plant.model.tips(q_a[:last])
     out = {key: val[:last] for key, val in rec.items()}

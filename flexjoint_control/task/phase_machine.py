@@ -8,10 +8,27 @@ from           guard                                                   to
 free/constr.   t ≥ τ₀ of the next increase (10)                        approach
 free/constr.   t ≥ t_d − ramp of the next decrease (18)                detach (force ramp)
 approach       first impact t₀ on a new constraint (λ > 0 or gap ≈ 0)  impact
-impact         t_f: all of B' at gap ≈ 0, ġ ≈ 0, λ > 0, for a dwell    constrained (NOTES 9)
+impact         t_f: all of B' at gap ≈ 0, ġ ≈ 0, λ > 0 within a band,  constrained (NOTES 9)
+               for a dwell that starts after the last percussion
+approach/imp.  t ≥ τ₀ + transition_timeout (Prop. 1 (a): I_k bounded)  fallback (below)
 detach ramp    t ≥ t_d and measured λ_h released (Prop. 3)             detach (take-off (19))
 take-off       t ≥ t_d + ε                                             constrained / free
 =============  ======================================================  =====================
+
+t_f (NOTES 9, Prop. 1–3): the end of the impact accumulation [t₀, t_∞] and the start of a phase
+the constrained law keeps permanently constrained. A sample is *settled* when every gap of B' is
+closed (g ≤ settle_gap, |ġ| ≤ settle_velocity, λ > impact_force); the sample at which a contact
+closes carries that impact's percussion (λ = impulse / h), so the dwell starts at the next one;
+and over the dwell each λ_i stays within a factor ``settle_force_ratio`` of its maximum: a force
+still swinging with the motor–spring transient that the impact excited (it may fall to zero and
+lift the tip off, the re-impact then landing on the constrained law) restarts the dwell.
+
+I_k = [τ₀, t_f] is bounded by ``transition_timeout`` (Prop. 1 needs λ[I_k] < ∞, Assumption 1): at
+the bound, an impact phase is closed as a plastic impact (Section 3.3: "the impact process can be
+considered in some way equivalent to a plastic impact") and the constrained law takes over
+(``transition_fallback: constrained``, the cycle marked ``timed_out``, the transition's reason
+``timeout``), or the task stops (``abort``: :attr:`PhaseMachine.failure`); an approach that met no
+impact within the bound always stops the task (there is no contact to constrain).
 
 Desired trajectories (all C³ except q_d at t₀, NOTES 3), in the special coordinates of the set
 being reached (:class:`~.task.FaceFrame`): the approach blend (7)–(9) brings the new gaps to
@@ -147,6 +164,8 @@ class CycleRecord:
     depth: float
     t_0: float | None = None
     t_f: float | None = None
+    #: t_f forced by the bound on I_k (task.transition_timeout), not by the settled contact
+    timed_out: bool = False
 
 
 @dataclass(slots=True)
@@ -170,15 +189,21 @@ class PhaseState:
     round: int
     active: tuple[str, ...]
     stamp: float
+    #: why the phase was entered when not by its guard: "timeout" (t_f forced at the bound on
+    #: I_k), "abort" (the task stopped in this phase); "" otherwise
+    reason: str = ""
 
     def as_json_dict(self) -> dict:
-        return {
+        d = {
             "cycle": self.cycle,
             "phase": self.phase.value,
             "active": list(self.active),
             "stamp": self.stamp,
             "round": self.round,
         }
+        if self.reason:
+            d["reason"] = self.reason
+        return d
 
 
 _NO_BLEND = np.zeros(0)
@@ -249,9 +274,17 @@ class PhaseMachine:
     cycles: list[CycleRecord] = field(default_factory=list)
     detaches: list[DetachRecord] = field(default_factory=list)
     transitions: list[PhaseState] = field(default_factory=list)
+    #: one line per t_f forced at the bound on I_k (transition_fallback: constrained)
+    timeouts: list[str] = field(default_factory=list)
     _event: int = 0
     _seg: _Segment = field(default_factory=lambda: _Segment("free"))
     _settle_since: float | None = None
+    _settle_armed: bool = False  # the previous sample was settled (the percussion is behind)
+    _settle_band: tuple[Array, Array] | None = None  # min, max of λ on B' over the dwell
+    _reason: str = ""
+    #: why the task stopped (transition_fallback: abort, or an approach without impact); the
+    #: machine changes nothing any more once this is set
+    failure: str = ""
     _force_blend: tuple[float, float, Array] | None = None
 
     def __post_init__(self) -> None:
@@ -268,8 +301,9 @@ class PhaseMachine:
 
     def state(self, t: float) -> PhaseState:
         return PhaseState(
-            self.phase, self.cycle, self.round_at(t), tuple(self.names[i] for i in self.active), t
-        )
+            self.phase, self.cycle, self.round_at(t), tuple(self.names[i] for i in self.active), t,
+            self._reason,
+        )  # fmt: skip
 
     def update(self, sample: Sample, V_of: Callable[[Reference], float]) -> Reference:
         """Advance the phase logic with this sample and return the reference for it.
@@ -283,7 +317,8 @@ class PhaseMachine:
         """Advance the phase logic with this sample; True if the phase changed."""
         n = len(self.transitions)
         guard = 0
-        while guard < 4 and self._step_guards(sample, V_of):  # t_d may fire right after a ramp
+        # t_d may fire right after a ramp
+        while guard < 4 and not self.failure and self._step_guards(sample, V_of):
             guard += 1
         return len(self.transitions) != n
 
@@ -292,10 +327,20 @@ class PhaseMachine:
         return self._task_jets(t)[0][0].copy(), self.plan.nominal(t)[0]
 
     # -- guards ------------------------------------------------------------------------------------
-    def _enter(self, phase: Phase, t: float, active: tuple[int, ...]) -> None:
+    def _enter(self, phase: Phase, t: float, active: tuple[int, ...], reason: str = "") -> None:
         self.phase = phase
         self.active = active
+        self._reason = reason
         self.transitions.append(self.state(t))
+
+    def _abort(self, t: float, why: str) -> None:
+        """Stop the task in its phase: the transition is recorded with reason ``abort``."""
+        self.failure = why
+        self._enter(self.phase, t, self.active, "abort")
+
+    def _transition_bound(self) -> float:
+        """The end of the bound on I_k = [τ₀, t_f] of the current cycle (τ₀ + timeout)."""
+        return self.cycles[-1].tau_0 + self.task.transition_timeout
 
     def _step_guards(self, sample: Sample, V_of: Callable[[Reference], float]) -> bool:
         t = sample.t
@@ -320,24 +365,38 @@ class PhaseMachine:
                 self._seg = replace(seg, kind="impact")
                 self._enter(Phase.IMPACT, t, self.active)
                 return True
+            if t >= self._transition_bound():
+                c = self.cycles[-1]
+                self._abort(t, f"cycle {c.k} ({'+'.join(c.added)}): no impact within "
+                            f"task.transition_timeout = {self.task.transition_timeout:g} s of "
+                            f"tau_0 = {c.tau_0:.3f} s")  # fmt: skip
+                return False
             return False
         if self.phase is Phase.IMPACT:
             target = self.settle_target()
+            if t >= self._transition_bound():
+                return self._impact_timeout(sample, target)
             ok = settled(_indices(target), sample.gap, sample.dgap, sample.lambda_,
                          det.settle_gap, det.settle_velocity, det.impact_force)  # fmt: skip
             if not ok:
-                self._settle_since = None
+                self._settle_since, self._settle_armed, self._settle_band = None, False, None
                 return False
-            if self._settle_since is None:
+            if not self._settle_armed:  # the contact closed here: this λ holds its percussion
+                self._settle_armed = True
+                return False
+            lam = sample.lambda_[list(target)]
+            band = self._settle_band
+            if band is not None:
+                lo, hi = np.minimum(band[0], lam), np.maximum(band[1], lam)
+                if np.any(lo < det.settle_force_ratio * hi):  # still swinging: start again
+                    band = None
+            if band is None:
                 self._settle_since = t
+                lo, hi = lam, lam
+            self._settle_band = (lo, hi)
             if t - self._settle_since + 1e-12 < det.settle_dwell:
                 return False
-            self._settle_since = None
-            self.cycles[-1].t_f = t
-            self._start_face(t, target)
-            self._force_blend = (t, t + self.task.slide_duration, sample.lambda_.copy())
-            self._event += 1
-            self._enter(Phase.CONSTRAINED, t, target)
+            self._close_impact(sample, target)
             return True
         if self.phase is Phase.DETACH:
             rec = self.detaches[-1]
@@ -363,6 +422,30 @@ class PhaseMachine:
                     self._enter(Phase.FREE, t, ())
                 return True
         return False
+
+    def _close_impact(self, sample: Sample, target: tuple[int, ...], reason: str = "") -> None:
+        """t_f: the constrained phase on B', the force target blended from the measured λ."""
+        t = sample.t
+        self._settle_since, self._settle_armed, self._settle_band = None, False, None
+        self.cycles[-1].t_f = t
+        self._start_face(t, target)
+        self._force_blend = (t, t + self.task.slide_duration, sample.lambda_.copy())
+        self._event += 1
+        self._enter(Phase.CONSTRAINED, t, target, reason)
+
+    def _impact_timeout(self, sample: Sample, target: tuple[int, ...]) -> bool:
+        """The bound on I_k reached in the impact phase: the fallback of the task section."""
+        c = self.cycles[-1]
+        why = (f"cycle {c.k} ({'+'.join(c.added)}): the impact phase did not settle within "
+               f"task.transition_timeout = {self.task.transition_timeout:g} s of tau_0 = "
+               f"{c.tau_0:.3f} s (t_0 = {c.t_0:.3f} s)")  # fmt: skip
+        if self.task.transition_fallback == "abort":
+            self._abort(sample.t, why)
+            return False
+        c.timed_out = True
+        self.timeouts.append(why + f"; t_f forced at {sample.t:.3f} s")
+        self._close_impact(sample, target, "timeout")
+        return True
 
     def settle_target(self) -> tuple[int, ...]:
         """B' of the impact phase: the active set and the constraints being reached."""
@@ -501,15 +584,19 @@ class PhaseMachine:
     def numeric(self, t: float) -> NumericPhase | None:
         """The current phase as numbers for samples from t on (:mod:`.compiled_loop`): what
         :meth:`reference` evaluates, and guards that hold while :meth:`advance` would change
-        nothing. None if the next sample needs this machine (a settle dwell running).
+        nothing. None if the next sample needs this machine (a settle dwell running, or the
+        task stopped).
 
         The guards (:func:`~.compiled_loop.run_samples` returns to the machine at the first
         sample where one holds) cover every change of :meth:`_step_guards` and of the force
         targets: free/constrained, t ≥ τ₀ or t ≥ t_ramp of the next event; approach, an impact
-        on a new constraint (:func:`impact_detected`); impact, the contact settled
-        (:func:`settled`: the dwell then runs here); detach, t ≥ t_d (the release is checked
-        here) and on take-off t ≥ the blend's end; and the end of the force blend after t_f.
+        on a new constraint (:func:`impact_detected`) or the bound on I_k; impact, the contact
+        settled (:func:`settled`: the dwell then runs here) or the bound on I_k; detach, t ≥ t_d
+        (the release is checked here) and on take-off t ≥ the blend's end; and the end of the
+        force blend after t_f.
         """
+        if self.failure:
+            return None
         plan, inf = self.plan, math.inf
         phase, seg = self.phase, self._seg
         t_guard, new, settle = inf, _NONE, _NONE
@@ -521,10 +608,12 @@ class PhaseMachine:
                 t_guard = ev.t_ramp
         elif phase is Phase.APPROACH:
             new = _indices(seg.new)
+            t_guard = self._transition_bound()
         elif phase is Phase.IMPACT:
-            if self._settle_since is not None:
+            if self._settle_armed:
                 return None
             settle = _indices(self.settle_target())
+            t_guard = self._transition_bound()
         elif phase is Phase.DETACH:
             t_guard = seg.blend_end if seg.kind == "takeoff" else plan.event_at(self._event).t
         lam_mode, lam_t0, lam_t1, lam0, removed = self.lambda_mode(t)
