@@ -35,6 +35,7 @@ KNOWN_SECTIONS: dict[str, str] = {
     "constraints": "flexjoint_common",
     "integrator": "flexjoint_sim",
     "simulator": "flexjoint_sim",
+    "sensor": "flexjoint_sim",
     "control": "flexjoint_control",
     "task": "flexjoint_control",
     "supervisor": "flexjoint_control",

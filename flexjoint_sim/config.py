@@ -8,7 +8,8 @@ from pathlib import Path
 from flexjoint_common.config import ArmParams, ConstraintSetParams, load_sections
 from flexjoint_common.schema import param
 
-__all__ = ["IntegratorParams", "SimConfig", "SimulatorParams", "load_sim_config"]
+__all__ = ["SIM_SECTIONS", "IntegratorParams", "SensorParams", "SimConfig", "SimulatorParams",
+           "load_sim_config"]
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -60,6 +61,35 @@ class SimulatorParams:
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
+class SensorParams:
+    """How the arm differs from an ideal one between the physics and the contract: what a
+    controller measures and what its command does (a real driver is never exact)."""
+
+    encoder_bits: int = param(
+        0,
+        doc="encoder resolution in bits per turn for q and θ (positions published rounded to "
+        "2π / 2^bits, the elastic torque K(θ − q) from them; velocities exact); 0: exact",
+        ge=0, le=52,
+    )
+    torque_noise: float = param(
+        0.0, doc="standard deviation of Gaussian noise added to each applied motor torque",
+        unit="N m", ge=0.0,
+    )
+    noise_seed: int = param(0, doc="seed of the torque noise (runs are reproducible)", ge=0)
+    delay_samples: int = param(
+        0,
+        doc="whole samples between a measurement and its command: the command computed from "
+        "sample k acts over step k + d -> k + d + 1 (brakes on before the first one arrives)",
+        ge=0, le=1000,
+    )
+
+    @property
+    def ideal(self) -> bool:
+        return (self.encoder_bits == 0 and self.torque_noise == 0.0
+                and self.delay_samples == 0)  # fmt: skip
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
 class SimConfig:
     """What the plant needs: the arm, its constraints, the integrator and the driver behaviour."""
 
@@ -67,6 +97,7 @@ class SimConfig:
     constraints: ConstraintSetParams
     integrator: IntegratorParams
     simulator: SimulatorParams
+    sensor: SensorParams = SensorParams()
 
 
 SIM_SECTIONS = {
@@ -74,6 +105,7 @@ SIM_SECTIONS = {
     "constraints": ConstraintSetParams,
     "integrator": IntegratorParams,
     "simulator": SimulatorParams,
+    "sensor": SensorParams,
 }
 
 

@@ -48,6 +48,11 @@ def _run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--controller", choices=("flexible", "rigid"), default=None,
                    help="control law (default: control.law of the configuration)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--plant-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a parameter of the plant only (arm, constraints, integrator, "
+                   "simulator, sensor), e.g. --plant-set arm.link_masses=[1.1,1.1] or "
+                   "--plant-set sensor.delay_samples=1; the controller keeps its model "
+                   "(repeatable; VALUE is YAML)")
 
 
 class _NoBagError(Exception):
@@ -65,6 +70,10 @@ def _run(args: argparse.Namespace) -> int:
     if args.duration <= 0:
         raise ConfigError("--duration", f"must be > 0, got {args.duration:g}")
     cfg = load_run_config(_resolve_config(args))
+    if args.plant_set:
+        from .overrides import plant_overrides
+
+        cfg = plant_overrides(cfg, args.plant_set)
     sink = None
     if not args.no_bag:
         bag = args.bag if args.bag is not None else _default_bag("run")
@@ -125,7 +134,8 @@ def _print_summary(res, sink) -> None:
         t0 = "-" if c.t_0 is None else f"{c.t_0:.3f}"
         tf = "-" if c.t_f is None else f"{c.t_f:.3f}"
         print(f"  cycle {c.k:2d} {'+'.join(c.added):6s} tau_0 {c.tau_0:7.3f}  t_0 {t0:>8s}  "
-              f"t_f {tf:>8s}  V(tau_0) {c.V_tau_0:.3e}")
+              f"t_f {tf:>8s}  V(tau_0) {c.V_tau_0:.3e}" + ("  (t_f forced: timeout)"
+                                                          if c.timed_out else ""))
     pen = np.maximum(0.0, -res.gap.min(axis=0)) if len(res.gap) else []
     print("max penetration [m]: " + ", ".join(f"{x:.2e}" for x in pen))
     print(f"saturated commands: {res.counters.get('saturated_commands', 0)}")

@@ -33,6 +33,7 @@ class Transition:
     phase: str
     cycle: int
     active: tuple[str, ...]
+    reason: str = ""  # "timeout" (t_f forced at the bound on I_k), "abort" (task stopped)
 
 
 @dataclass
@@ -66,7 +67,8 @@ class RunArrays:
         period: float | None = None,
     ) -> RunArrays:
         """From a headless ``RunResult`` (no bag)."""
-        trs = [Transition(s.stamp, s.phase.value, s.cycle, s.active) for s in res.transitions]
+        trs = [Transition(s.stamp, s.phase.value, s.cycle, s.active, s.reason)
+               for s in res.transitions]
         return cls(
             res.t,
             res.q,
@@ -126,9 +128,13 @@ def _cycle_events(ra: RunArrays) -> list[dict[str, Any]]:
         for nxt in trs[i + 1 :]:
             if nxt.phase == "impact" and c["t_0"] is None:
                 c["t_0"] = nxt.t
+            elif nxt.reason == "abort":
+                c["aborted"] = nxt.t
+                break
             elif nxt.phase == "constrained" and c["t_0"] is not None:
                 c["t_f"] = nxt.t
                 c["active"] = list(nxt.active)
+                c["timed_out"] = nxt.reason == "timeout"
                 break
             elif nxt.phase == "approach":
                 break
@@ -184,7 +190,10 @@ def summarize(ra: RunArrays, nu_p: Array | None = None) -> dict[str, Any]:
         entry["phases"] = sorted(set(phases[sel].tolist()))
         rounds.append(entry)
     cycles = _cycle_events(ra)
+    status, problems = _status(ra, cycles)
     return {
+        "status": status,
+        "problems": problems,
         "duration": float(ra.t[-1] - ra.t[0]),
         "samples": len(ra.t),
         "rounds": rounds,
@@ -193,6 +202,25 @@ def summarize(ra: RunArrays, nu_p: Array | None = None) -> dict[str, Any]:
         "V_tau_0": [c.get("V_tau_0") for c in cycles],
         "phases_visited": sorted(set(phases.tolist())),
     }
+
+
+def _status(ra: RunArrays, cycles: list[dict[str, Any]]) -> tuple[str, list[str]]:
+    """The run's status as the phase logic told it: ``stuck`` if the task stopped in a phase it
+    could not leave (a transition with reason ``abort``), ``timeout`` if a t_f was forced at the
+    bound on I_k (reason ``timeout``), else ``ok``; and one line per such event."""
+    problems, status = [], "ok"
+    for c in cycles:
+        if c.get("timed_out"):
+            status = "timeout"
+            problems.append(f"cycle {c['cycle']}: t_f forced at {c['t_f']:.3f} s (the impact "
+                            f"phase did not settle within the bound on I_k)")
+    for c in cycles:
+        if "aborted" in c:
+            status = "stuck"
+            phase = "impact" if c["t_0"] is not None else "approach"
+            problems.append(f"cycle {c['cycle']}: task stopped in {phase} at "
+                            f"{c['aborted']:.3f} s (tau_0 = {c['tau_0']:.3f} s)")
+    return status, problems
 
 
 def _lambda_settled(ra: RunArrays, sel: Array, phases: Array, nu_p: Array) -> dict[str, Any]:

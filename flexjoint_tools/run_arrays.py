@@ -96,13 +96,15 @@ def read_run_arrays(bag: Path, config: Path | None = None) -> tuple[RunArrays, A
             try:
                 d = json.loads(m.msg.data)
                 transitions.append(Transition(float(d["stamp"]), str(d["phase"]),
-                                              int(d["cycle"]), tuple(d["active"])))
+                                              int(d["cycle"]), tuple(d["active"]),
+                                              str(d.get("reason", ""))))  # fmt: skip
             except (ValueError, KeyError, TypeError, AttributeError):
                 continue  # a malformed task_phase message is skipped, not fatal
         # the first message states the initial phase; keep only changes
         dedup: list[Transition] = []
         for tr in sorted(transitions, key=lambda x: x.t):
-            if dedup and (dedup[-1].phase, dedup[-1].active) == (tr.phase, tr.active):
+            if dedup and (dedup[-1].phase, dedup[-1].active) == (tr.phase, tr.active) \
+                    and not tr.reason:  # an abort keeps the phase: it is news all the same
                 continue
             dedup.append(tr)
         transitions = [tr for tr in dedup if not (tr.phase == "free" and tr.t <= t_ns[0] * 1e-9)]

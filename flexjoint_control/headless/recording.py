@@ -94,6 +94,8 @@ class BagSink:
         custom = {"flexjoint.contract_version": str(contract.CONTRACT_VERSION)}
         if getattr(cfg, "path", None) is not None:
             custom["flexjoint.config"] = Path(cfg.path).read_text()
+        if getattr(cfg, "plant_set", ()):  # the plant differs from the controller's model
+            custom["flexjoint.plant_set"] = json.dumps(dict(cfg.plant_set))
         writer = BagWriter(path, custom_data=custom)
         arm = cfg.sim.arm
         return cls(writer, arm.joints, cfg.sim.constraints.names, 1.0 / cfg.sim.integrator.h)

@@ -10,8 +10,9 @@ from __future__ import annotations
 import math
 import sys
 import time
+from collections import deque
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -47,6 +48,8 @@ class RunConfig:
     path: Path | None = None
     #: the task plan checked on load (reused by the loop: building one costs ~60 ms)
     plan: TaskPlan | None = field(default=None, compare=False, repr=False)
+    #: the plant-only overrides applied to ``sim`` (:func:`.overrides.plant_overrides`)
+    plant_set: tuple[tuple[str, Any], ...] = ()
 
 
 def load_run_config(path: str | Path) -> RunConfig:
@@ -103,9 +106,23 @@ class Loop:
         self.machine = PhaseMachine(self.plan, cc.task, cc.control)
         self.limit_f = tuple(float(x) for x in cc.arm.torque_limit)
         self.limit = np.array(self.limit_f)
+        self.sensor = cfg.sim.sensor
+        self._noise = np.random.default_rng(self.sensor.noise_seed)
+        self._pending: deque[Array] = deque()  # commands on their way (sensor.delay_samples)
+        self._K = np.asarray(cfg.sim.arm.stiffness_matrix())
         self.state = self.plant.initial_state(cfg.sim.arm.initial)
-        self.sample: Sample = self.plant.sample(self.state)
+        self.sample: Sample = self._measure(self.plant.sample(self.state))
         self.saturated = 0
+
+    def _measure(self, s: Sample) -> Sample:
+        """What the arm publishes of sample ``s`` (sensor.encoder_bits: q, θ rounded to the
+        encoder's step, K(θ − q) from them); ``s`` itself for exact encoders."""
+        bits = self.sensor.encoder_bits
+        if not bits:
+            return s
+        step = 2.0 * math.pi / 2.0**bits
+        q, theta = np.round(s.q / step) * step, np.round(s.theta / step) * step
+        return replace(s, q=q, theta=theta, tau_spring=self._K @ (theta - q))
 
     def command(self, sample: Sample):
         ctrl = self.controller
@@ -113,24 +130,40 @@ class Loop:
         return ref, ctrl.compute(sample, ref)
 
     def advance(self, U: Array):
-        """Step k → k+1 under U after the arm's saturation |U_i| ≤ torque_limit_i."""
+        """Step k → k+1 under U after the arm's saturation |U_i| ≤ torque_limit_i.
+
+        With the sensor section's imperfections: U acts ``delay_samples`` steps later (brakes
+        on until the first command arrives), plus Gaussian ``torque_noise`` after saturation.
+        """
+        sensor = self.sensor
+        brake = False
+        if sensor.delay_samples:
+            self._pending.append(U)
+            if len(self._pending) <= sensor.delay_samples:
+                brake, U = True, np.zeros_like(U)
+            else:
+                U = self._pending.popleft()
         u = U.tolist()
         U_sat = [min(max(x, -lim), lim) for x, lim in zip(u, self.limit_f, strict=True)]
-        if U_sat != u:
+        if U_sat != u and not brake:
             self.saturated += 1
             U = np.array(U_sat)
-        result = self.plant.step(self.state, U)
+        if sensor.torque_noise and not brake:
+            U = np.asarray(U_sat) + self._noise.normal(0.0, sensor.torque_noise, len(U_sat))
+        result = self.plant.step(self.state, U, brake=brake)
         self.state = result.state
-        self.sample = self.plant.sample(self.state, result)
+        self.sample = self._measure(self.plant.sample(self.state, result))
         return result
 
 
     # -- the compiled loop (compiled_loop.run_samples) ------------------------------------------
     def compiled_supported(self) -> bool:
-        """Whether :func:`.compiled_loop.run_samples` can run this loop's samples."""
+        """Whether :func:`.compiled_loop.run_samples` can run this loop's samples (not with the
+        sensor section's imperfections: :meth:`advance` and :meth:`_measure` then run them)."""
         plant, ctrl = self.plant, self.controller
         return (
             jit.ENABLED
+            and self.sensor.ideal  # encoder, noise and delay: the interpreted loop only
             and plant.kernel is not None
             and plant.model.n == 2
             and getattr(ctrl, "kernel", None) is not None

@@ -619,9 +619,10 @@ class SupervisorNode(Node):
             "transitions": self.transitions,
             "cycles": [
                 {"k": c.k, "added": list(c.added), "tau_0": c.tau_0, "t_0": c.t_0, "t_f": c.t_f,
-                 "V_tau_0": c.V_tau_0}
+                 "V_tau_0": c.V_tau_0, "timed_out": c.timed_out}
                 for c in (self._machine.cycles if self._machine is not None else [])
             ],
+            "task_failure": "" if self._machine is None else self._machine.failure,
             "last_diagnostics": self.last_status,
             "recording_error": "" if self.writer.failure is None else str(self.writer.failure),
             "on_disk": {t.lstrip("/"): n for t, n in self.writer.on_disk.items()},

@@ -311,6 +311,11 @@ class SimulatorNode(Node):
             base = {}
         params = _merge(base, _nest(given))
         cfg = SimConfig(**build_sections(params, SIM_SECTIONS))
+        if not cfg.sensor.ideal:
+            self.get_logger().warning(
+                "sensor.* (encoder quantisation, torque noise, delay) is applied by the headless "
+                "runner only: this node publishes the exact states"
+            )
 
         reliability = node_values.get(contract.QOS_RELIABILITY_PARAM, contract.QOS_RELIABLE)
         if reliability not in contract.QOS_RELIABILITY_CHOICES:
