@@ -1,11 +1,11 @@
 """Robustness of the laws to a plant that is not the controller's model (issue 12).
 
 Each row is one headless run (default 60 s, six rounds of §7) where only the plant differs
-(:func:`flexjoint_control.overrides.plant_overrides`): link masses, link inertias, stiffness and
-motor inertias ±10 %, restitution e on both constraints, encoder quantisation, one sample of
-delay. Laws: flexible (K = 2000, the paper run) and the rigid baseline at K = 200 and 2000
-(``--set arm.stiffness``: both sides). Prints a Markdown table (the README's), ``--json FILE``
-writes the figures.
+(:func:`flexjoint_control.headless.plant_overrides.plant_overrides`): link masses, link
+inertias, stiffness and motor inertias ±10 %, restitution e on both constraints, encoder
+quantisation, one sample of delay. Laws: flexible (K = 2000, the paper run) and the rigid
+baseline at K = 200 and 2000 (``--set arm.stiffness``: both sides). Prints a Markdown table
+(the README's), ``--json FILE`` writes the figures.
 
 Columns: free-phase tip error from round 2 on (max, RMS); λ error on settled constrained phases
 (max |λ − ν_p| / ν_p from round 2 on, both constraints); V(τ₀) of the last round per transition
@@ -32,9 +32,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from flexjoint_common.constraints import HalfPlaneSet  # noqa: E402
-from flexjoint_control.overrides import apply_overrides, plant_overrides  # noqa: E402
-from flexjoint_control.report import RunArrays, summarize  # noqa: E402
-from flexjoint_control.runner import load_run_config, simulate  # noqa: E402
+from flexjoint_common.overrides import apply_overrides  # noqa: E402
+from flexjoint_control.headless.plant_overrides import plant_overrides  # noqa: E402
+from flexjoint_control.headless.runner import load_run_config, simulate  # noqa: E402
+from flexjoint_tools.report import RunArrays, summarize  # noqa: E402
 
 CONFIG = ROOT / "config" / "paper.yaml"
 

@@ -1,14 +1,13 @@
-"""``--set KEY=VALUE`` overrides of a parameter file, and plant-only overrides of a run.
+"""``--set KEY=VALUE`` overrides of a parameter file.
 
-:func:`set_dotted` applies ``a.b.c=VALUE`` items to a ``ros__parameters`` mapping;
-:func:`apply_overrides` writes a file with them (``--set``: both sides see the change);
-:func:`plant_overrides` changes only the plant's sections of a loaded :class:`RunConfig`
-(``--plant-set``: the controller keeps its model), validated like a file.
+:func:`parse_items` reads ``a.b.c=VALUE`` items, :func:`set_dotted` applies them to a
+``ros__parameters`` mapping, :func:`apply_overrides` writes a file with them (``--set``: both
+sides see the change). Plant-only overrides of a run (``--plant-set``) are
+:func:`flexjoint_control.headless.plant_overrides.plant_overrides`.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import tempfile
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -16,13 +15,9 @@ from typing import Any
 
 import yaml
 
-from flexjoint_common.config import build_sections, read_param_file
 from flexjoint_common.schema import ConfigError
 
-__all__ = ["PLANT_SECTIONS", "apply_overrides", "parse_items", "plant_overrides", "set_dotted"]
-
-#: Sections an override of the plant alone may change (flexjoint_sim.config.SIM_SECTIONS).
-PLANT_SECTIONS = ("arm", "constraints", "integrator", "simulator", "sensor")
+__all__ = ["apply_overrides", "parse_items", "set_dotted"]
 
 
 def parse_items(items: Iterable[str], option: str = "--set") -> dict[str, Any]:
@@ -70,35 +65,3 @@ def apply_overrides(path: Path, items: list[str]) -> Path:
     with open(fd, "w") as f:
         yaml.safe_dump(doc, f, sort_keys=False)
     return Path(tmp)
-
-
-def plant_overrides(cfg: Any, values: Mapping[str, Any] | Iterable[str]) -> Any:
-    """``cfg`` (a :class:`~.runner.RunConfig`) with the plant alone changed: each dotted key of
-    ``values`` (a mapping, or ``KEY=VALUE`` strings) set in the plant's sections of its
-    parameter file, those sections validated again; the controller's model, gains and task
-    (``cfg.control``, ``cfg.plan``) are untouched. Keys outside :data:`PLANT_SECTIONS` are
-    refused (they are not the plant's: use ``--set``). No override: ``cfg`` itself.
-
-    E.g. ``plant_overrides(cfg, {"arm.link_masses": [1.1, 1.1], "sensor.delay_samples": 1})``.
-    """
-    from flexjoint_sim.config import SIM_SECTIONS, SimConfig
-
-    if not isinstance(values, Mapping):
-        values = parse_items(values, "--plant-set")
-    if not values:
-        return cfg
-    for key in values:
-        if key.split(".")[0] not in PLANT_SECTIONS:
-            raise ConfigError(f"--plant-set {key}", "not a plant key (sections: "
-                              f"{', '.join(PLANT_SECTIONS)}); --set changes both sides")
-    if cfg.path is None:
-        raise ConfigError("--plant-set", "the run's configuration has no parameter file")
-    params = read_param_file(cfg.path)
-    set_dotted(params, dict(cfg.plant_set))  # earlier plant overrides, then these
-    set_dotted(params, values)
-    sim = SimConfig(**build_sections(params, SIM_SECTIONS))
-    if sim.arm.joints != cfg.control.arm.joints:
-        raise ConfigError("--plant-set arm.joints", "the plant must keep the controller's joints")
-    if sim.constraints.names != cfg.control.constraints.names:
-        raise ConfigError("--plant-set constraints", "the plant must keep the constraint names")
-    return dataclasses.replace(cfg, sim=sim, plant_set=(*cfg.plant_set, *values.items()))

@@ -71,7 +71,7 @@ def _run(args: argparse.Namespace) -> int:
         raise ConfigError("--duration", f"must be > 0, got {args.duration:g}")
     cfg = load_run_config(_resolve_config(args))
     if args.plant_set:
-        from .overrides import plant_overrides
+        from flexjoint_control.headless.plant_overrides import plant_overrides
 
         cfg = plant_overrides(cfg, args.plant_set)
     sink = None

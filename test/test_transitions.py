@@ -16,10 +16,11 @@ import numpy as np
 import pytest
 
 from flexjoint_common.constraints import HalfPlaneSet
+from flexjoint_common.overrides import apply_overrides
 from flexjoint_common.schema import ConfigError
-from flexjoint_control.overrides import apply_overrides, plant_overrides
-from flexjoint_control.report import RunArrays, summarize
-from flexjoint_control.runner import load_run_config, simulate
+from flexjoint_control.headless.plant_overrides import plant_overrides
+from flexjoint_control.headless.runner import load_run_config, simulate
+from flexjoint_tools.report import RunArrays, summarize
 
 CONFIG = "config/paper.yaml"
 BOUND = 0.8  # s: τ₀ (floor) = 2.18 s, first impact at 2.44 s, never settled with e = 0.7
@@ -79,7 +80,7 @@ def test_abort_fallback_stops_the_task():
 
 
 def test_flexjoint_run_exit_code_of_a_stuck_task(capsys):
-    from flexjoint_control.cli import main
+    from flexjoint_tools.cli import main
 
     code = main(["run", "--no-bag", "--quiet", "--duration", str(DURATION),
                  "--set", f"task.transition_timeout={BOUND}",

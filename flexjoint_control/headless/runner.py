@@ -48,7 +48,7 @@ class RunConfig:
     path: Path | None = None
     #: the task plan checked on load (reused by the loop: building one costs ~60 ms)
     plan: TaskPlan | None = field(default=None, compare=False, repr=False)
-    #: the plant-only overrides applied to ``sim`` (:func:`.overrides.plant_overrides`)
+    #: the plant-only overrides applied to ``sim`` (:func:`.plant_overrides.plant_overrides`)
     plant_set: tuple[tuple[str, Any], ...] = ()
 
 
