@@ -220,6 +220,83 @@ def test_commands_applied_on_time_or_held_and_nothing_else():
     assert_fails(cd.check_waiting(rec, JOINTS), "effort 0.5 N m while waiting")
 
 
+def _probe_run(*, saturates: bool = True, counts_saturated: bool = True,
+               rejects: bool = True, counts_rejected: bool = True,
+               stays_running: bool = True) -> tuple[Recording, np.ndarray, list, list[str]]:
+    """A recording of the probe's running -> saturation -> rejection sequence (1 kHz, statuses
+    at each phase's end), by a driver with the faults asked for; what was sent in each phase."""
+    limit = np.array([200.0, 200.0])
+    rec = synthetic(1500)
+    rng = np.random.default_rng(2)
+    bounds = {"running": (300, 900), "saturation": (900, 1200), "rejection": (1200, 1500)}
+    rec.phases = [Phase("waiting", T0, T0 + 300 * H_NS)] + [
+        Phase(name, T0 + a * H_NS, T0 + b * H_NS) for name, (a, b) in bounds.items()
+    ]
+    saturated: list[tuple[int, np.ndarray]] = []
+    malformed = ["nan", "wrong_size", "unknown_name"]
+    held = np.zeros(2)
+    for i in range(300, 1500):
+        prev = rec.motor[i - 1].stamp_ns
+        if 900 <= i < 904:  # the doublet: +1.5 and -1.5 x limit on each joint
+            U = SATURATION_DOUBLET[i - 900] * limit
+            saturated.append((prev, U))
+            applied = np.clip(U, -limit, limit) if saturates else U
+        elif 1200 <= i < 1203:  # malformed: the arm must keep the last valid command
+            applied = held if rejects else np.array([1e3, -1e3])
+        else:
+            U = rng.normal(size=2)
+            applied = U
+        if not (1200 <= i < 1203):
+            rec.sent[prev] = U
+            held = np.clip(U, -limit, limit)
+        replace(rec.motor, i, effort=tuple(float(x) for x in applied))
+    counters = {"commands_saturated": 0, "commands_rejected": 0}
+    rec.diag = [DiagMsg(T0, _status("waiting", **{k: "0" for k in counters}))]
+    for name, (_a, b) in bounds.items():
+        if name == "saturation" and counts_saturated:
+            counters["commands_saturated"] += len(saturated)
+        if name == "rejection" and counts_rejected:
+            counters["commands_rejected"] += len(malformed)
+        state = "running" if stays_running or name != "rejection" else "fault"
+        rec.diag.append(DiagMsg(T0 + (b - 1) * H_NS,
+                                _status(state, **{k: str(v) for k, v in counters.items()})))
+    return rec, limit, saturated, malformed
+
+
+SATURATION_DOUBLET = np.array([[1.5, 1.5], [-1.5, -1.5], [1.5, -1.5], [-1.5, 1.5]])
+
+
+@pytest.mark.parametrize(
+    ("fault", "fragment"),
+    [
+        ({"saturates": False}, "beyond torque_limit"),
+        ({"counts_saturated": False}, "commands_saturated +0, expected +4"),
+    ],
+    ids=["applies_beyond_the_limit", "does_not_count_saturations"],
+)
+def test_saturation_check_fails_on_a_driver_with_that_fault(fault, fragment):
+    rec, limit, saturated, _ = _probe_run()
+    assert cd.check_saturation(rec, JOINTS, limit, saturated).passed
+    rec, limit, saturated, _malformed = _probe_run(**fault)
+    assert_fails(cd.check_saturation(rec, JOINTS, limit, saturated), fragment)
+
+
+@pytest.mark.parametrize(
+    ("fault", "fragment"),
+    [
+        ({"rejects": False}, "apply a torque that is no valid command sent"),
+        ({"counts_rejected": False}, "commands_rejected +0, expected +3"),
+        ({"stays_running": False}, "diagnostics state ['fault'] (expected running)"),
+    ],
+    ids=["applies_malformed_commands", "does_not_count_rejections", "faults_on_bad_input"],
+)
+def test_rejection_check_fails_on_a_driver_with_that_fault(fault, fragment):
+    rec, limit, _, malformed = _probe_run()
+    assert cd.check_rejection(rec, JOINTS, limit, malformed).passed
+    rec, limit, _saturated, malformed = _probe_run(**fault)
+    assert_fails(cd.check_rejection(rec, JOINTS, limit, malformed), fragment)
+
+
 def test_hold_law_holds_the_motors_with_gravity_compensation():
     law = cd.hold_law(MODEL, np.array([1.5, -0.9]))
     q = np.array([1.5, -0.9]) - MODEL.K_inv @ law.U_ff  # the links at rest there

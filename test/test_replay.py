@@ -1,7 +1,8 @@
 """The replay node over real DDS: recorded bytes, recorded timing, and refusals of foreign bags.
 
 Each DDS test has its own ROS domain (conftest ``ros_domain_id``) on localhost; timing appears
-only in liveness timeouts and in one lower bound that deadline pacing implies.
+only in liveness timeouts. The pacing (each message at its recorded log time / rate) is checked
+on a clock the test drives, not on the wall clock.
 """
 
 from __future__ import annotations
@@ -170,15 +171,9 @@ def test_replayed_torques_reproduce_recorded_states_in_lockstep(listener, ref_ba
 
 
 # --- bytes, order, window, pacing, QoS, loop, signals --------------------------------------------
-def test_window_is_replayed_as_recorded_bytes_in_order_and_paced(listener, ref_bag):
+def test_window_is_replayed_as_recorded_bytes_in_order(listener, ref_bag):
     joint = listener.subscribe("joint_states", JointState, raw=True)
     command = listener.subscribe("motor_command", JointState, raw=True)
-    recv: list[int] = []
-    deep = contract_qos()
-    deep.depth = 10_000
-    listener.node.create_subscription(JointState, "joint_states",
-                                      lambda _: recv.append(time.perf_counter_ns()), deep,
-                                      raw=True)  # fmt: skip
     rep = start(replay_cmd(ref_bag, "--topics", "joint_states", "motor_command", "--start", "0.5",
                            "--duration", "0.5", "--wait-for-subscribers"))  # fmt: skip
     listener.spin_until(lambda: rep.poll() is not None, "the end of the replay")
@@ -194,8 +189,72 @@ def test_window_is_replayed_as_recorded_bytes_in_order_and_paced(listener, ref_b
     assert [bytes(b) for b in joint] == expected["joint_states"]  # the recorded bytes, in order
     assert [bytes(b) for b in command] == expected["motor_command"]
     assert [raw_stamp(b) for b in joint] == [k * H_NS for k in range(500, 1000)]
-    # absolute deadlines 1 ms apart: 500 samples cannot arrive within much less than 0.5 s
-    assert (recv[-1] - recv[0]) / 1e9 > 0.25
+
+
+class _DrivenClock:
+    """The replayer's clock, moved only by its waits: a wait of ``left`` ns ends ``left`` ns
+    later (and never earlier), like a sleep on an idle machine."""
+
+    def __init__(self) -> None:
+        self.now = 5_000_000_000
+        self.waits = 0
+
+    def __call__(self) -> int:
+        return self.now
+
+    def pause(self, left_ns: int) -> None:
+        self.waits += 1
+        self.now += min(left_ns, replay._POLL_NS)
+
+
+class _Publisher:
+    def __init__(self, clock: _DrivenClock, log: list[tuple[int, str, bytes]], topic: str) -> None:
+        self.clock, self.log, self.topic = clock, log, topic
+
+    def publish(self, payload: bytes) -> None:
+        self.log.append((self.clock.now, self.topic, bytes(payload)))
+
+
+@pytest.mark.parametrize(("rate", "loop"), [(1.0, False), (4.0, False), (0.5, True)])
+def test_each_message_is_published_at_its_recorded_log_time_over_rate(ref_bag, rate, loop):
+    reader = BagReader(ref_bag)
+    plan = replay.make_plan(reader, ["joint_states", "motor_command"], rate, 0.5, 0.05, loop=loop)
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        rep = replay.Replayer(reader, plan, context)
+        clock, sent = _DrivenClock(), []
+        rep.clock_ns, rep._pause = clock, clock.pause
+        rep.publishers = {t: _Publisher(clock, sent, t) for t in rep.publishers}
+        if loop:  # stop during the third pass: the context shuts down as SIGINT would
+            limit = 2 * 2 * 50 + 10
+
+            joint = rep.publishers["/joint_states"]
+
+            def publish_and_stop(payload: bytes, record=joint.publish) -> None:
+                record(payload)
+                if len(sent) >= limit:
+                    rclpy.shutdown(context=context)
+
+            joint.publish = publish_and_stop  # type: ignore[method-assign]
+            with pytest.raises(replay._ShutdownError):
+                rep.play()
+        else:
+            rep.play()
+        rep.destroy()
+    finally:
+        if context.ok():
+            rclpy.shutdown(context=context)
+    window = [m for m in reader.messages(["joint_states", "motor_command"], raw=True)
+              if 500 * H_NS <= m.log_time_ns < 550 * H_NS]  # fmt: skip
+    span = 50 * H_NS  # the window's length: each pass of a loop starts that much later
+    passes = (len(sent) + len(window) - 1) // len(window)
+    expected = [
+        (5_000_000_000 + round((p * span + m.log_time_ns - 500 * H_NS) / rate), m.topic, m.msg)
+        for p in range(passes) for m in window
+    ][: len(sent)]
+    assert passes == (3 if loop else 1)
+    assert sent == expected  # every message, in order, at exactly its deadline on that clock
 
 
 def test_task_phase_is_latched_for_late_subscribers(listener, ref_bag):

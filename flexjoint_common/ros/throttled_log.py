@@ -9,6 +9,7 @@ the decision in Python: at most one message per key and period, then the count i
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import Any
 
 __all__ = ["ThrottledLog"]
@@ -16,17 +17,25 @@ __all__ = ["ThrottledLog"]
 
 class ThrottledLog:
     """``log(level, key, message)``: ``logger.<level>(message)`` at most once per ``period``
-    seconds and key; the next one that prints says how many were held back meanwhile."""
+    seconds and key; the next one that prints says how many were held back meanwhile.
 
-    def __init__(self, logger: Any, period: float = 1.0) -> None:
+    ``clock_ns`` is the time source (monotonic nanoseconds; injected by tests)."""
+
+    def __init__(
+        self,
+        logger: Any,
+        period: float = 1.0,
+        clock_ns: Callable[[], int] = time.monotonic_ns,
+    ) -> None:
         self._logger = logger
+        self._clock_ns = clock_ns
         self._period_ns = round(period * 1e9)
         self._due: dict[str, int] = {}
         self._held: dict[str, int] = {}
 
     def __call__(self, level: str, key: str, message: str, period: float | None = None) -> bool:
         """Log (True) or hold back (False) ``message`` under ``key``."""
-        now = time.monotonic_ns()
+        now = self._clock_ns()
         if now < self._due.get(key, 0):
             self._held[key] = self._held.get(key, 0) + 1
             return False

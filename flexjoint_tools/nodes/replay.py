@@ -282,7 +282,14 @@ class _ShutdownError(Exception):
 
 class Replayer:
     """Publishes a :class:`ReplayPlan` from a bag with an rclpy node (composition, not a Node
-    subclass, so that this module imports without ROS)."""
+    subclass, so that this module imports without ROS).
+
+    Each message is published at its deadline ``base + (log_time - start) / rate`` on
+    ``clock_ns`` (a monotonic clock [ns]); :meth:`_pause` waits on it. Both are attributes so
+    that a test can drive the pacing with a clock of its own.
+    """
+
+    clock_ns = staticmethod(time.perf_counter_ns)
 
     def __init__(self, reader: BagReader, plan: ReplayPlan, context: Any, namespace: str = "",
                  reliability: str = contract.QOS_RELIABLE) -> None:  # fmt: skip
@@ -344,10 +351,9 @@ class Replayer:
             time.sleep(timeout)
 
     def _sleep_until(self, deadline_ns: int) -> None:
-        perf = time.perf_counter_ns
         while True:
             self._check_ok()
-            left = deadline_ns - perf()
+            left = deadline_ns - self.clock_ns()
             if left <= 0:
                 return
             self._pause(left)
@@ -391,7 +397,7 @@ class Replayer:
 
         plan = self.plan
         _timer_slack()
-        base = time.perf_counter_ns()
+        base = self.clock_ns()
         first_command = True
         while True:
             first_log = last_log = None
