@@ -420,10 +420,11 @@ def test_compiled_kernels_are_numba_and_warm_up_covers_the_run_time_types(setup)
     assert all(before.values()), before
     rng = np.random.default_rng(SEED + 5)
     for cls in CONTROLLERS:
-        ctrl = cls(model, constraints, cfg.control)
+        ctrl, generic = pair(cls, model, constraints, cfg.control)
         for k, (law, S) in enumerate(CASES):
             sample = random_sample(rng, model, constraints, NEAR[k % 4])
-            assert ctrl.compute(sample, make_ref(rng, plan, sample, law, S, constraints.m))
+            # every case through the compiled kernel, equal to the generic path
+            assert_same(ctrl, generic, sample, make_ref(rng, plan, sample, law, S, constraints.m))
     after = {name: getattr(kernel_two_link, name).signatures for name in tops}
     assert after == before
 
