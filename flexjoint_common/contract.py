@@ -1,4 +1,4 @@
-"""Names fixed by the topic contract (CONTRACT.md, version 1): constants only, no ROS import.
+"""Names fixed by the topic contract (CONTRACT.md, version 1): constants (and the arm status name test), no ROS import.
 
 Topic and service names are relative to the nodes' namespace, as the contract states, except
 ``CLOCK``: ROS time sources (``use_sim_time``) subscribe to the absolute ``/clock``.
@@ -37,6 +37,8 @@ __all__ = [
     "TOPIC_TYPES",
     "WAITING",
     "WORLD_FRAME",
+    "is_arm_status",
+    "status_key",
 ]
 
 CONTRACT_VERSION = 1
@@ -102,8 +104,19 @@ ARM_STATES = (WAITING, RUNNING, FAULT)
 PHASES = ("free", "approach", "impact", "constrained", "detach")
 
 # --- diagnostics ------------------------------------------------------------------------------
-#: Name of the arm's DiagnosticStatus.
+#: Name of the arm's DiagnosticStatus; diagnostic_updater's form ``<node name>: arm`` is valid too.
 ARM_DIAGNOSTIC_NAME = "arm"
+
+
+def is_arm_status(name: str) -> bool:
+    """True for the arm's status name: ``arm`` or ``<node name>: arm`` (CONTRACT.md)."""
+    return name == ARM_DIAGNOSTIC_NAME or name.endswith(f": {ARM_DIAGNOSTIC_NAME}")
+
+
+def status_key(name: str) -> str:
+    """The name a status is filed under by consumers: ``arm`` for either form of the arm's."""
+    return ARM_DIAGNOSTIC_NAME if is_arm_status(name) else name
+
 #: Keys every arm's status carries (more may follow).
 DIAGNOSTIC_KEYS = (
     "state",

@@ -321,6 +321,15 @@ class CommandGate:
             )
         return Applied(self._U, False, True, self._state)
 
+    def hold(self) -> Applied:
+        """A tick with no new sample to answer (its publication is still in transit:
+        :mod:`flexjoint_sim.publication`): the held command, or the brakes, and never a miss; a
+        command accepted since the last judged tick stays pending for the next one."""
+        self.ticks += 1
+        if self._state != RUNNING:
+            return Applied(self._zero, True, False, self._state)
+        return Applied(self._U, False, False, RUNNING)
+
     def latch_fault(self, reason: str) -> None:
         """Latch the fault for a reason outside the command path (e.g. a plant error)."""
         self._state = FAULT

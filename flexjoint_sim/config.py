@@ -6,7 +6,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from flexjoint_common.config import ArmParams, ConstraintSetParams, load_sections
-from flexjoint_common.schema import param
+from flexjoint_common.contract import ARM_DIAGNOSTIC_NAME, is_arm_status
+from flexjoint_common.schema import ConfigError, param
 
 __all__ = ["SIM_SECTIONS", "IntegratorParams", "SensorParams", "SimConfig", "SimulatorParams",
            "load_sim_config"]
@@ -58,6 +59,44 @@ class SimulatorParams:
         1.0, doc="lockstep: advance anyway after this long without the command", unit="s", gt=0.0
     )
     diagnostics_period: float = param(1.0, doc="diagnostics period", unit="s", gt=0.0, le=1.0)
+    # behave like other hardware (flexjoint_sim.publication): sample rate, delay, jitter
+    publish_every: int = param(
+        1,
+        doc="publish a sample after every N-th plant step: sample period N h (N = 2 with "
+        "h = 1 ms: a 500 Hz arm); the command deadline and max_missed_commands count samples",
+        ge=1,
+        le=1000,
+    )
+    transport_delay: float = param(
+        0.0,
+        doc="each sample is published this long after it is taken (its stamp); deadlines run "
+        "from the publication",
+        unit="s",
+        ge=0.0,
+        le=1.0,
+    )
+    jitter: float = param(
+        0.0,
+        doc="random extra publication delay, uniform in [0, 2 jitter] (±jitter around a mean "
+        "of transport_delay + jitter), seeded by jitter_seed",
+        unit="s",
+        ge=0.0,
+        le=0.5,
+    )
+    jitter_seed: int = param(0, doc="seed of the jitter's random generator", ge=0)
+    diagnostic_name: str = param(
+        ARM_DIAGNOSTIC_NAME,
+        doc="name of the arm's diagnostics status: 'arm' or diagnostic_updater's "
+        "'<node name>: arm'",
+    )
+
+    def validate(self, prefix: str) -> None:
+        if not is_arm_status(self.diagnostic_name):
+            raise ConfigError(
+                f"{prefix}.diagnostic_name",
+                f"must be '{ARM_DIAGNOSTIC_NAME}' or end in ': {ARM_DIAGNOSTIC_NAME}' "
+                f"(CONTRACT.md), got '{self.diagnostic_name}'",
+            )
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

@@ -24,7 +24,8 @@ Sequence (wall time ≈ S + 4 s)
 Checks
     ``names``  joint_states and motor_states carry the configuration's joints, in one order
     across both topics; constraint_states the configuration's constraints.
-    ``rates``  sample rate from the stamps and from the receive times (1 kHz ± tolerance);
+    ``rates``  sample rate from the stamps and from the receive times (1 kHz, or ``--rate``,
+    ± tolerance);
     with an arm in sim time (it publishes ``/clock``: the simulator's lockstep mode) the rate is
     the steps per simulated second and the wall-clock rate is reported as N/A. (In lockstep the
     deadline check waits ``max_missed_commands`` × ``simulator.lockstep_timeout``: run that
@@ -35,7 +36,7 @@ Checks
     configuration's K (|error| ≤ ``--effort-tolerance`` + 1 %); gaps = gᵢ(q) of the
     configuration's constraints (≤ 1 mm); λ ≥ 0, λ > 0 only in contact (gap ≤ 1 mm);
     contact_wrench frame ``world``, force = Σ λᵢ nᵢ.
-    ``diagnostics``  the arm's status (name ``arm``) at ≥ 1 Hz (largest interval ≤ 1.1 s),
+    ``diagnostics``  the arm's status (name ``arm``, or diagnostic_updater's ``<node>: arm``) at ≥ 1 Hz (largest interval ≤ 1.1 s),
     every key of the contract, ``state`` one of waiting | running | fault, counters numbers.
     ``waiting``  brakes in waiting (motor_states effort 0, θ̇ ≈ 0, θ held), misses not counted;
     the first valid command makes the arm ``running``.
@@ -328,8 +329,11 @@ def check_names(rec: Recording, joints: Sequence[str], constraints: Sequence[str
     return _result("names", problems, figures)
 
 
-def _rates(msgs: Sequence[StateMsg]) -> tuple[float, float, float, int]:
-    """(rate from stamps, rate from receive times [Hz], largest stamp gap [s], gaps > 1.5 h)."""
+def _rates(
+    msgs: Sequence[StateMsg], rate_hz: float = NOMINAL_RATE_HZ
+) -> tuple[float, float, float, int]:
+    """(rate from stamps, rate from receive times [Hz], largest stamp gap [s], gaps > 1.5
+    periods of ``rate_hz``)."""
     stamps = np.unique(np.array([m.stamp_ns for m in msgs], dtype=np.int64))
     recv = np.array([m.recv_ns for m in msgs], dtype=np.int64)
     if len(stamps) < 2:
@@ -338,14 +342,17 @@ def _rates(msgs: Sequence[StateMsg]) -> tuple[float, float, float, int]:
     rate_stamp = (len(stamps) - 1) * _NS / span
     rate_recv = (len(msgs) - 1) * _NS / max(int(recv[-1] - recv[0]), 1)
     gaps = np.diff(stamps)
-    long_gaps = int(np.sum(gaps > 1.5 * _NS / NOMINAL_RATE_HZ))
+    long_gaps = int(np.sum(gaps > 1.5 * _NS / rate_hz))
     return rate_stamp, rate_recv, float(gaps.max()) / _NS, long_gaps
 
 
-def check_rates(rec: Recording, tolerance: float = 0.1) -> CheckResult:
-    """Sample rate of the four state topics: 1 kHz ± tolerance, from stamps and receive times
-    (receive times N/A in sim time)."""
-    lo, hi = NOMINAL_RATE_HZ * (1 - tolerance), NOMINAL_RATE_HZ * (1 + tolerance)
+def check_rates(
+    rec: Recording, tolerance: float = 0.1, rate_hz: float = NOMINAL_RATE_HZ
+) -> CheckResult:
+    """Sample rate of the four state topics: ``rate_hz`` (the contract's 1 kHz, or the arm's
+    own, e.g. 500 Hz) ± tolerance, from stamps and receive times (receive times N/A in sim
+    time)."""
+    lo, hi = rate_hz * (1 - tolerance), rate_hz * (1 + tolerance)
     problems = []
     figures = []
     sim = rec.sim_time
@@ -358,7 +365,7 @@ def check_rates(rec: Recording, tolerance: float = 0.1) -> CheckResult:
         if len(msgs) < 2:
             problems.append(f"{topic}: {len(msgs)} samples")
             continue
-        r_stamp, r_recv, gap, long_gaps = _rates(msgs)
+        r_stamp, r_recv, gap, long_gaps = _rates(msgs, rate_hz)
         if not lo <= r_stamp <= hi:
             problems.append(f"{topic} at {r_stamp:.1f} Hz by stamps")
         if not sim and not lo <= r_recv <= hi:
@@ -374,7 +381,7 @@ def check_rates(rec: Recording, tolerance: float = 0.1) -> CheckResult:
     reported = _number(statuses[-1].get("rate_hz")) if statuses else None
     if reported is not None:
         figures.append(f"diagnostics rate_hz {reported:g}")
-    figures.append(f"tolerance ±{tolerance:.0%}")
+    figures.append(f"expected {rate_hz:g} Hz ±{tolerance:.0%}")
     return _result("rates", problems, ", ".join(figures))
 
 
@@ -507,8 +514,9 @@ def check_diagnostics(rec: Recording) -> CheckResult:
         return CheckResult("diagnostics", False, "no diagnostics received")
     nameless = sum(1 for d in msgs if d.status is None)
     if nameless:
-        problems.append(f"{nameless} arrays without a status named "
-                        f"'{contract.ARM_DIAGNOSTIC_NAME}'")  # fmt: skip
+        arm = contract.ARM_DIAGNOSTIC_NAME
+        problems.append(f"{nameless} arrays without a status named '{arm}' "
+                        f"or '<node>: {arm}'")  # fmt: skip
     statuses = [d for d in msgs if d.status is not None]
     missing: set[str] = set()
     bad_state: set[str] = set()
@@ -911,6 +919,7 @@ class Settings:
     rate_tolerance: float = 0.1
     effort_tolerance: float = 0.01
     qos_reliability: str = contract.QOS_RELIABLE
+    rate_hz: float = NOMINAL_RATE_HZ
 
 
 class _AbortError(Exception):
@@ -1346,7 +1355,7 @@ def evaluate(rec: Recording, model: ArmModel, constraints: HalfPlaneSet, setting
     limit = np.asarray(model.torque_limit, dtype=float)
     results = [
         check_names(rec, joints, constraints.names),
-        check_rates(rec, settings.rate_tolerance),
+        check_rates(rec, settings.rate_tolerance, settings.rate_hz),
         check_stamps(rec),
         check_units(rec, model, constraints, settings.effort_tolerance),
         check_diagnostics(rec),
@@ -1387,8 +1396,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "and go on instead of failing")
     p.add_argument("--timeout", type=float, default=10.0, metavar="S",
                    help="liveness timeout for the arm to show up and to answer (default 10)")
+    p.add_argument("--rate", type=float, default=NOMINAL_RATE_HZ, metavar="HZ",
+                   help="the arm's sample rate (default: the contract's 1000; e.g. 500 for a "
+                   "UR-class arm)")
     p.add_argument("--rate-tolerance", type=float, default=0.1, metavar="F",
-                   help="accepted relative deviation from 1 kHz (default 0.1)")
+                   help="accepted relative deviation from --rate (default 0.1)")
     p.add_argument("--effort-tolerance", type=float, default=0.01, metavar="NM",
                    help="|joint_states effort − K(θ − q)| accepted, plus 1 %% (default 0.01 N m)")
     p.add_argument("--qos-reliability", choices=contract.QOS_RELIABILITY_CHOICES,
@@ -1400,6 +1412,7 @@ def run(args: argparse.Namespace, out: Callable[[str], None] = print) -> int:
     for name, value, ok in (
         ("--duration", args.duration, args.duration > 0),
         ("--timeout", args.timeout, args.timeout > 0),
+        ("--rate", args.rate, args.rate > 0),
         ("--rate-tolerance", args.rate_tolerance, 0 < args.rate_tolerance < 1),
         ("--effort-tolerance", args.effort_tolerance, args.effort_tolerance >= 0),
     ):
@@ -1410,7 +1423,8 @@ def run(args: argparse.Namespace, out: Callable[[str], None] = print) -> int:
     model = build_model(sections["arm"])
     constraints = HalfPlaneSet.from_params(sections["constraints"])
     settings = Settings(args.duration, args.namespace, args.allow_faults, args.timeout,
-                        args.rate_tolerance, args.effort_tolerance, args.qos_reliability)
+                        args.rate_tolerance, args.effort_tolerance, args.qos_reliability,
+                        args.rate)
 
     import rclpy
     from rclpy.exceptions import NameValidationException

@@ -166,6 +166,8 @@ def summarize(ra: RunArrays, nu_p: Array | None = None) -> dict[str, Any]:
     """`summary.json`: per round penetration, tip errors per phase kind, λ vs ν_p, events."""
     phases = np.array(ra.phase_at())
     err = np.linalg.norm(ra.tip - ra.p_d, axis=1)
+    # a round ending within two sample periods of T is complete (1 kHz, 500 Hz, ... arms)
+    slack = max(2e-3, 2.0 * float(np.median(np.diff(ra.t)))) if len(ra.t) > 1 else 2e-3
     rounds = []
     for r, (a, b) in enumerate(_rounds(ra)):
         sel = (ra.t >= a) & (ra.t < b)
@@ -186,7 +188,7 @@ def summarize(ra: RunArrays, nu_p: Array | None = None) -> dict[str, Any]:
         if nu_p is not None:
             entry["lambda_vs_nu_p"] = _lambda_settled(ra, sel, phases, nu_p)
         entry["finite"] = bool(np.all(np.isfinite(ra.q[sel])) and np.all(np.isfinite(ra.U[sel])))
-        entry["complete"] = bool(ra.period is not None and b - a >= ra.period - 2e-3)
+        entry["complete"] = bool(ra.period is not None and b - a >= ra.period - slack)
         entry["phases"] = sorted(set(phases[sel].tolist()))
         rounds.append(entry)
     cycles = _cycle_events(ra)

@@ -47,6 +47,7 @@ from flexjoint_common.contract import (
     RUNNING,
     TASK_PHASE_DEPTH,
     WORLD_FRAME,
+    is_arm_status,
 )
 from flexjoint_common.msgdefs.cdr import (
     encode_clock,
@@ -462,9 +463,14 @@ class DiagnosticsMessage:
 def status_from_diagnostics(
     msg: DiagnosticArray, name: str = ARM_DIAGNOSTIC_NAME
 ) -> dict[str, str] | None:
-    """The key/value pairs of the status called ``name`` (strings), or None if absent."""
+    """The key/value pairs of the status called ``name`` (strings), or None if absent.
+
+    The arm's status (``name`` = ``arm``) is found under either of its contract names, ``arm``
+    or diagnostic_updater's ``<node name>: arm``.
+    """
+    arm = name == ARM_DIAGNOSTIC_NAME
     for st in msg.status:
-        if st.name == name:
+        if st.name == name or (arm and is_arm_status(st.name)):
             return {kv.key: kv.value for kv in st.values}
     return None
 

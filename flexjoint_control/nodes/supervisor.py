@@ -111,7 +111,6 @@ from flexjoint_common.ros.io import (
     point_cdr,
     sample_from_fields,
     stamp_ns_from_cdr,
-    status_from_diagnostics,
     task_phase_cdr,
     task_phase_qos,
 )
@@ -392,10 +391,9 @@ class SupervisorNode(Node):
             msg = deserialize_message(data, DiagnosticArray)
         except Exception:
             return
-        for st in msg.status:
-            values = status_from_diagnostics(msg, st.name)
-            if values is not None:
-                self.last_status[st.name] = values
+        for st in msg.status:  # the arm's under "arm", whichever of its names it uses
+            self.last_status[contract.status_key(st.name)] = {kv.key: kv.value
+                                                              for kv in st.values}
 
     # -- the task -----------------------------------------------------------------------------
     def _on_state(self, slot: int, data: bytes) -> None:

@@ -52,7 +52,7 @@ Topics (names relative to the node's namespace, QoS of CONTRACT.md)
 
 Modes (``simulator.mode``)
     ``realtime``
-        One step every h of wall time, paced to absolute deadlines; a tick that starts more
+        One sample every T = N·h of wall time (one plant step with the default N = 1), paced to absolute deadlines; a tick that starts more
         than one period late counts as an overrun and the schedule restarts from it (no burst
         of catch-up steps). Stamps are the system clock (the ROS clock without sim time),
         forced strictly increasing. ``use_sim_time`` is ignored.
@@ -60,20 +60,35 @@ Modes (``simulator.mode``)
         Publishes ``/clock`` = sample time, then the sample; advances from sample k to k + 1
         as soon as the command stamped with sample k has arrived. While ``running``, it also
         advances after ``simulator.lockstep_timeout`` seconds of wall time without it (a
-        missed step). While ``waiting`` (no valid command yet) or in ``fault`` it does not
+        missed sample). While ``waiting`` (no valid command yet) or in ``fault`` it does not
         advance on timeout: it keeps sample k (sample 0 at start) and re-publishes it (clock
         and the four state topics, the same bytes and stamp) every ``lockstep_timeout``, so
         that a controller or recorder joining late sees it; a run therefore starts exactly
         at sample 0 whenever its controller comes up. These re-publications are the one
-        exception to strictly increasing stamps. Stamps are sim time t = k·h. Without
+        exception to strictly increasing stamps. Stamps are sim time t = k·N·h. Without
         timeouts while running, a run depends on the commands only (deterministic).
+
+Other hardware (``simulator.publish_every``, ``transport_delay``, ``jitter``, ``jitter_seed``;
+:mod:`flexjoint_sim.publication`)
+    A sample is taken after every N-th plant step (sample period T = N·h: N = 2 makes a 500 Hz
+    arm of the 1 kHz plant); the gate ticks once per sample, the command is held over the N
+    steps, ``max_missed_commands`` counts samples and ``rate_hz`` is samples per second. Each
+    sample keeps the stamp of the time it was taken and is published ``transport_delay`` +
+    ``jitter`` ± ``jitter`` later (seeded, in order); a tick requires the command of the newest
+    sample published before it, and a tick with nothing new published is not judged. In
+    realtime these are wall-clock delays; in lockstep sim time (the tick at τ publishes first
+    what is due before τ + T), so there a delay below one period changes nothing and one of a
+    period or more delays the loop by whole samples; while the arm is held (waiting, fault)
+    everything in transit is published at once. ``simulator.diagnostic_name``: the status
+    name, ``arm`` or diagnostic_updater's ``<node name>: arm``.
 
 Before the first step the initial state is published as sample 0. A Plant error (it raises on
 a non-finite state) latches the fault and stops the state topics (diagnostics go on, with the
 error as ``fault_reason``); ``reset_fault`` then restarts from ``arm.initial`` at the current
 time. SIGINT / SIGTERM stop the loop cleanly (exit status 0). Diagnostics carry, beyond the
 contract's keys, ``commands_ignored``, ``rejected.<reason>``, ``last_rejection``, ``mode``,
-``steps``, ``samples_published`` (publications of the state topics, re-publications
+``publish_every``, ``steps`` (samples taken; plant steps = steps × publish_every),
+``samples_published`` (publications of the state topics, re-publications
 included: each one is one message on each of the four state topics, and on ``/clock`` in
 lockstep), ``sim_time``, ``lcp_failures`` and, in realtime, ``period_p50_us``,
 ``period_p99_us``, ``late_max_us`` (tick statistics over the last diagnostics period) and
@@ -142,6 +157,7 @@ from flexjoint_common.schema import ConfigError, read_param_file
 from flexjoint_sim.command_gate import CommandGate, Verdict
 from flexjoint_sim.config import SIM_SECTIONS, SimConfig
 from flexjoint_sim.plant import Plant
+from flexjoint_sim.publication import PublicationQueue, PublicationTiming
 
 __all__ = ["NODE_NAME", "SimulatorNode", "main", "params_files"]
 
@@ -231,17 +247,26 @@ class SimulatorNode(Node):
         except ValueError as exc:
             raise ConfigError("joints", str(exc)) from None
         self.h_ns = round(cfg.integrator.h * _NS)
+        sim = cfg.simulator
+        self.timing = PublicationTiming(
+            self.h_ns, sim.publish_every, round(sim.transport_delay * _NS),
+            round(sim.jitter * _NS), sim.jitter_seed,
+        )  # fmt: skip
+        self.period_ns = self.timing.period_ns  # the sample period T = N h
+        self._queue: PublicationQueue[tuple[bytes, ...]] = PublicationQueue(self.timing)
         self.mode = cfg.simulator.mode
         self._lock = threading.Lock()
-        self._k = 0  # index of the latest published sample
-        self._stamp_ns = -1  # its stamp
+        self._k = 0  # index of the latest sample taken
+        self._stamp_ns = -1  # its stamp (the samples released are in self._queue)
         self._plant_failed = False
         self._lcp_failures = 0
         self._last_state = self.gate.state
 
         qos = contract_qos(self.settings.qos_reliability)
         self._cdr = SampleSerializer(cfg.arm.joints, cfg.constraints.names)
-        self._diag_msg = DiagnosticsMessage(hardware_id=f"flexjoint_sim/{self.get_name()}")
+        self._diag_msg = DiagnosticsMessage(
+            name=cfg.simulator.diagnostic_name, hardware_id=f"flexjoint_sim/{self.get_name()}"
+        )
         self._pub_joint = self.create_publisher(JointState, contract.JOINT_STATES, qos)
         self._pub_motor = self.create_publisher(JointState, contract.MOTOR_STATES, qos)
         self._pub_constraint = self.create_publisher(JointState, contract.CONSTRAINT_STATES, qos)
@@ -288,8 +313,10 @@ class SimulatorNode(Node):
         self._tlog = ThrottledLog(self.get_logger())  # refused commands (throttled_log)
         self.get_logger().info(
             f"{self.mode} arm {list(cfg.arm.joints)}, constraints {list(cfg.constraints.names)}, "
-            f"h = {cfg.integrator.h:g} s, qos {self.settings.qos_reliability}; waiting for "
-            f"{contract.MOTOR_COMMAND}"
+            f"h = {cfg.integrator.h:g} s, samples every {self.period_ns / 1e6:g} ms"
+            + (f" released {sim.transport_delay * 1e3:g} ms + ({sim.jitter * 1e3:g} ± "
+               f"{sim.jitter * 1e3:g}) ms late" if not self.timing.immediate else "")
+            + f", qos {self.settings.qos_reliability}; waiting for {contract.MOTOR_COMMAND}"
         )
 
     # -- parameters --------------------------------------------------------------------------------
@@ -420,11 +447,18 @@ class SimulatorNode(Node):
         return response
 
     # -- the step ----------------------------------------------------------------------------------
-    def _publish_sample(self, sample: Any, stamp_ns: int) -> None:
-        js, ms, cs, w = self._cdr.serialize(sample, stamp_ns)  # CDR: half the publish cost
-        clock = self._cdr.clock(stamp_ns) if self._pub_clock is not None else b""
-        self._last_publication = (clock, js, ms, cs, w)
-        self._publish_bytes(self._last_publication)
+    def _take_sample(self, sample: Any, stamp_ns: int, taken_ns: int) -> None:
+        """Serialize sample k (CDR: half the publish cost) and put it in transit."""
+        self._queue.push(stamp_ns, taken_ns, self._cdr.serialize(sample, stamp_ns))
+
+    def release(self, now_ns: int | None = None) -> None:
+        """Publish the samples due by ``now_ns`` (every one in transit if None)."""
+        due = self._queue.flush() if now_ns is None else self._queue.pop_due(now_ns)
+        for js, ms, cs, w in due:
+            # /clock = the arm's time now (the newest sample taken), then the released sample
+            clock = self._cdr.clock(self._stamp_ns) if self._pub_clock is not None else b""
+            self._last_publication = (clock, js, ms, cs, w)
+            self._publish_bytes(self._last_publication)
 
     def _publish_bytes(self, publication: tuple[bytes, ...]) -> None:
         clock, js, ms, cs, w = publication
@@ -443,41 +477,61 @@ class SimulatorNode(Node):
 
     def _next_stamp(self) -> int:
         if self.mode == "lockstep":
-            return self._k * self.h_ns
+            return self._k * self.period_ns
         return max(time.time_ns(), self._stamp_ns + 1)  # the system clock = ROS clock
 
     def publish_initial(self) -> None:
-        """Publish sample 0 (the initial state), stamp t = 0 in lockstep, now in realtime."""
+        """Take sample 0 (the initial state), stamp t = 0 in lockstep, now in realtime."""
         self._stamp_ns = self._next_stamp()
-        self._publish_sample(self.plant.sample(self._state), self._stamp_ns)
+        self._take_sample(self.plant.sample(self._state), self._stamp_ns, self._clock_ns())
+        if self.mode == "realtime":
+            self.release(time.perf_counter_ns())
         self._diag_wall_ns = time.perf_counter_ns()
         self._publish_diagnostics()
 
+    def _clock_ns(self) -> int:
+        """The release clock: sim time in lockstep, the loop's monotonic clock in realtime."""
+        return self._stamp_ns if self.mode == "lockstep" else time.perf_counter_ns()
+
     def step(self) -> None:
-        """One tick: gate decision, plant step, publish sample k + 1."""
+        """One tick: gate decision, ``publish_every`` plant steps, take sample k + 1.
+
+        The tick requires the command of the newest sample released (``publication``); with
+        none released since the previous judged tick the held command goes on, not a miss.
+        """
         with self._lock:
-            applied = self.gate.tick(self._stamp_ns)
+            required = self._queue.required()
+            if required is None:
+                applied = self.gate.hold()
+            else:
+                applied = self.gate.tick(required)
+                self._queue.judged(required)
             if self._plant_failed:
                 return
             state = self._state
         try:
-            result = self.plant.step(state, applied.U, brake=applied.brake)
-            sample = self.plant.sample(result.state, result)
+            for _ in range(self.timing.publish_every):
+                result = self.plant.step(state, applied.U, brake=applied.brake)
+                if not result.lcp.success:
+                    self._lcp_failures += 1
+                state = result.state
+            sample = self.plant.sample(state, result)
         except (ValueError, ArithmeticError) as exc:
             with self._lock:
                 self._plant_failed = True
                 self.gate.latch_fault(f"plant error at t = {state.t:.6f} s: {exc}")
+            self._queue.clear()
             self.get_logger().error(f"plant step failed, fault latched: {exc}")
             self._publish_diagnostics()
             return
-        if not result.lcp.success:
-            self._lcp_failures += 1
         self._k += 1
         stamp_ns = self._next_stamp()
         with self._lock:
-            self._state = result.state
+            self._state = state
             self._stamp_ns = stamp_ns
-        self._publish_sample(sample, stamp_ns)
+        self._take_sample(sample, stamp_ns, self._clock_ns())
+        if self.mode == "realtime":
+            self.release(time.perf_counter_ns())
         self._steps += 1
         if applied.state != self._last_state:
             self._publish_diagnostics_if_changed()
@@ -488,6 +542,7 @@ class SimulatorNode(Node):
             status = self.gate.status(rate_hz=self._rate_hz)
             stamp_ns = max(self._stamp_ns, 0)
         status["mode"] = self.mode
+        status["publish_every"] = self.timing.publish_every
         status["steps"] = self._steps
         status["samples_published"] = self._samples_published
         status["sim_time"] = self._state.t
@@ -559,10 +614,16 @@ class SimulatorNode(Node):
         timeout_ns = round(self.config.simulator.lockstep_timeout * _NS)
         perf = time.perf_counter_ns
         while self._ok():
+            # release before the tick at sim time τ (the newest sample's) what is due before
+            # τ + T, the tick's wall-clock equivalent; held (waiting, fault), time stands: all
+            with self._lock:
+                held = self.gate.state != contract.RUNNING
+            self.release(None if held else self._stamp_ns + self.period_ns - 1)
+            required = self._queue.required()
             deadline = perf() + timeout_ns
-            while self._ok():
+            while required is not None and self._ok():  # None: nothing new to answer
                 with self._lock:
-                    ready = self.gate.command_ready(self._stamp_ns)
+                    ready = self.gate.command_ready(required)
                     held = self.gate.state != contract.RUNNING
                 if ready:
                     break
@@ -571,7 +632,9 @@ class SimulatorNode(Node):
                 if left <= 0:
                     if not held:
                         break  # running: a missed step
-                    self.republish()  # waiting / fault: keep sample k, show it to late joiners
+                    self.release()  # waiting / fault: keep sample k, show it to late joiners
+                    self.republish()
+                    required = self._queue.required()
                     deadline = now + timeout_ns
                     continue
                 self.maybe_publish_diagnostics(now)  # >= 1 Hz even while waiting
@@ -592,11 +655,16 @@ class SimulatorNode(Node):
         late = now - t_next
         if late > self._late_max:
             self._late_max = late
-        if late > self.h_ns:  # started more than one period late: overrun
+        if late > self.period_ns:  # started more than one period late: overrun
             with self._lock:
                 self.gate.note_overrun()
-            return now + self.h_ns
-        return t_next + self.h_ns
+            return now + self.period_ns
+        return t_next + self.period_ns
+
+    def _wake_ns(self, t_next: int) -> int:
+        """When the realtime loop must act next: the tick, or an earlier release."""
+        release = self._queue.next_release_ns
+        return t_next if release is None else min(t_next, release)
 
     def _set_priority(self) -> None:
         """SCHED_FIFO for the calling thread if ``realtime_priority`` > 0 (warn if refused)."""
@@ -616,12 +684,15 @@ class SimulatorNode(Node):
         _timer_slack()
         self._set_priority()
         perf = time.perf_counter_ns
-        t_next = perf() + self.h_ns
+        t_next = perf() + self.period_ns
         while self._ok():
             now = perf()
-            left = t_next - now
+            left = self._wake_ns(t_next) - now
             if left > 0:
                 executor.spin_once(timeout_sec=left / _NS)
+                continue
+            self.release(now)  # what is due goes out before the tick judges it
+            if t_next > now:
                 continue
             self.step()
             t_next = self._pace(t_next, now)
@@ -636,14 +707,17 @@ class SimulatorNode(Node):
             self._set_priority()
             perf = time.perf_counter_ns
             sleep = time.sleep
-            t_next = perf() + self.h_ns
+            t_next = perf() + self.period_ns
             try:
                 while not stop.is_set():
-                    left = t_next - perf()
+                    now = perf()
+                    left = self._wake_ns(t_next) - now
                     if left > 0:
                         sleep(left / _NS)
                         continue
-                    now = perf()
+                    self.release(now)  # what is due goes out before the tick judges it
+                    if t_next > now:
+                        continue
                     self.step()
                     t_next = self._pace(t_next, now)
                     self.maybe_publish_diagnostics(now)
