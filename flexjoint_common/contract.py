@@ -1,4 +1,5 @@
-"""Names fixed by the topic contract (CONTRACT.md, version 1): constants (and the arm status name test), no ROS import.
+"""Names fixed by the topic contract (CONTRACT.md, version 1): constants (and the test of the
+arm's status name), no ROS import.
 
 Topic and service names are relative to the nodes' namespace, as the contract states, except
 ``CLOCK``: ROS time sources (``use_sim_time``) subscribe to the absolute ``/clock``.

@@ -36,8 +36,9 @@ Checks
     configuration's K (|error| ≤ ``--effort-tolerance`` + 1 %); gaps = gᵢ(q) of the
     configuration's constraints (≤ 1 mm); λ ≥ 0, λ > 0 only in contact (gap ≤ 1 mm);
     contact_wrench frame ``world``, force = Σ λᵢ nᵢ.
-    ``diagnostics``  the arm's status (name ``arm``, or diagnostic_updater's ``<node>: arm``) at ≥ 1 Hz (largest interval ≤ 1.1 s),
-    every key of the contract, ``state`` one of waiting | running | fault, counters numbers.
+    ``diagnostics``  the arm's status (``arm``, or diagnostic_updater's ``<node>: arm``) at
+    ≥ 1 Hz (largest interval ≤ 1.1 s), every key of the contract, ``state`` one of waiting |
+    running | fault, counters numbers.
     ``waiting``  brakes in waiting (motor_states effort 0, θ̇ ≈ 0, θ held), misses not counted;
     the first valid command makes the arm ``running``.
     ``commands``  while running, every motor_states effort is the command computed from the

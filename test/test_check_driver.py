@@ -183,7 +183,8 @@ def test_diagnostics_rate_keys_and_states():
     assert_fails(cd.check_diagnostics(rec), "largest interval 2.50 s")
     rec = synthetic()
     rec.diag.append(DiagMsg(rec.diag[-1].recv_ns + 1, None))  # no status named "arm"
-    assert_fails(cd.check_diagnostics(rec), "1 arrays without a status named 'arm' or '<node>: arm'")
+    assert_fails(cd.check_diagnostics(rec),
+                 "1 arrays without a status named 'arm' or '<node>: arm'")  # fmt: skip
 
 
 def _running(rec: Recording) -> None:

@@ -52,10 +52,11 @@ Topics (names relative to the node's namespace, QoS of CONTRACT.md)
 
 Modes (``simulator.mode``)
     ``realtime``
-        One sample every T = N·h of wall time (one plant step with the default N = 1), paced to absolute deadlines; a tick that starts more
-        than one period late counts as an overrun and the schedule restarts from it (no burst
-        of catch-up steps). Stamps are the system clock (the ROS clock without sim time),
-        forced strictly increasing. ``use_sim_time`` is ignored.
+        One sample every T = N·h of wall time (one plant step with the default N = 1), paced
+        to absolute deadlines; a tick that starts more than one period late counts as an
+        overrun and the schedule restarts from it (no burst of catch-up steps). Stamps are the
+        system clock (the ROS clock without sim time), forced strictly increasing.
+        ``use_sim_time`` is ignored.
     ``lockstep``
         Publishes ``/clock`` = sample time, then the sample; advances from sample k to k + 1
         as soon as the command stamped with sample k has arrived. While ``running``, it also
