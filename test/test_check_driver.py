@@ -360,6 +360,18 @@ def test_lockstep_simulator_passes_every_check_strictly(ros_domain_id):
     assert "held U on 20 samples" in out or "held U on 21 samples" in out
 
 
+def test_a_500hz_driver_with_a_diagnostic_updater_status_name_passes_every_check(ros_domain_id):
+    # a UR-class arm: samples every 2 ms (deadlines and max_missed_commands in samples), its
+    # status named "<node>: arm" (CONTRACT.md: both names are valid)
+    sim = _sim("simulator.mode:=lockstep", "simulator.lockstep_timeout:=0.01",
+               "simulator.publish_every:=2", "simulator.diagnostic_name:='simulator: arm'")
+    rc, out = _check("--duration", "1", "--rate", "500", sim=sim)
+    assert rc == 0, out
+    assert _lines(out) == dict.fromkeys(CHECKS, "PASS"), out
+    assert "500.0 Hz by stamps (steps per sim second)" in out and "largest gap 2.00 ms" in out
+    assert "held U on 20 samples" in out or "held U on 21 samples" in out
+
+
 def test_a_wrong_stiffness_in_the_configuration_fails_units(ros_domain_id, tmp_path):
     config = tmp_path / "soft.yaml"
     text = PAPER.read_text()
