@@ -6,7 +6,8 @@ and ``jitter`` (:mod:`flexjoint_sim.publication`). Per scenario this prints:
 - free-phase tip error |p_tip − p_d|, max over the rounds after the first (round 0 starts from
   rest) and over all rounds;
 - λ error on the settled constrained phases, max |λ − ν_p| / ν_p per constraint;
-- V(τ₀) of each transition cycle, and t₀ − τ₀ (approach to first impact), max;
+- V(τ₀) of each transition cycle (the table: the largest over rounds ≥ 1 of the cycles onto
+  each constrained set), and t₀ − τ₀ (approach to first impact), max over rounds ≥ 1;
 - faults: missed commands, and for the bring-ups the arm's final state, the controller's stale
   events and the bring-up's exit status.
 
@@ -126,12 +127,24 @@ def figures(ra: RunArrays, nu_p: np.ndarray) -> dict[str, Any]:
         for name, d in r.get("lambda_vs_nu_p", {}).items():
             lam[name] = max(lam.get(name, 0.0), d["max_rel_error"])
     cyc = s["cycles"]
+    by_round: dict[int, float] = {}
+    by_set: dict[str, float] = {}  # rounds >= 1, per constrained set reached (floor, floor+wall)
+    for c in cyc:
+        if c.get("V_tau_0") is not None:
+            r = int(c["tau_0"] // ra.period)
+            by_round[r] = max(by_round.get(r, 0.0), c["V_tau_0"])
+            key = "+".join(c.get("active", ["?"]))
+            if r >= 1:
+                by_set[key] = max(by_set.get(key, 0.0), c["V_tau_0"])
     return {
         "free_tip_error_after_round0_m": _max(free[1:]),
         "free_tip_error_all_m": _max(free),
         "lambda_rel_error": lam,
         "V_tau_0": s["V_tau_0"],
-        "t0_minus_tau0_max_s": _max([c["t_0"] - c["tau_0"] for c in cyc if c["t_0"] is not None]),
+        "V_tau_0_max_by_round": [by_round.get(r) for r in range(max(by_round, default=-1) + 1)],
+        "V_tau_0_max_by_set": by_set,
+        "t0_minus_tau0_max_s": _max([c["t_0"] - c["tau_0"] for c in cyc if c["t_0"] is not None
+                                     and c["tau_0"] >= ra.period]),
         "cycles_settled": sum(1 for c in cyc if c["t_f"] is not None),
         "cycles": len(cyc),
     }
@@ -150,8 +163,7 @@ def _task_time(ra: RunArrays, origin_s: float) -> RunArrays:
 
 def _row(name: str, f: dict[str, Any]) -> str:
     lam = ", ".join(f"{k} {100 * v:.2g} %" for k, v in f["lambda_rel_error"].items()) or "-"
-    V = [v for v in f["V_tau_0"] if v is not None]
-    v_txt = f"{min(V):.2g}–{max(V):.2g}" if V else "-"
+    v_txt = ", ".join(f"{k} {v:.2g}" for k, v in f["V_tau_0_max_by_set"].items()) or "-"
     return (f"| {name} | {f['free_tip_error_after_round0_m']:.2g} "
             f"({f['free_tip_error_all_m']:.2g}) | {lam} | {v_txt} | "
             f"{f['t0_minus_tau0_max_s']:.3g} | {_faults(f)} |")  # fmt: skip
@@ -215,7 +227,7 @@ def main() -> int:
         print(f"{name} ({mode}, {f['wall_s']:.0f} s wall): {json.dumps(f)}", flush=True)
     print(f"load average after: {os.getloadavg()}")
     print("\n| scenario | free-phase tip error, rounds ≥ 1 (all) [m] | λ error (max, % of ν_p) "
-          "| V(τ₀) min–max | t₀ − τ₀ max [s] | faults |\n|---|---|---|---|---|---|")
+          "| V(τ₀) max, rounds ≥ 1 | t₀ − τ₀ max [s] | faults |\n|---|---|---|---|---|---|")
     for name, f in table.items():
         print(_row(name, f))
     if args.json is not None:

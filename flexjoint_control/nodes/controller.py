@@ -35,7 +35,9 @@ Topics (QoS of CONTRACT.md)
 
 Per sample
     The three state messages with one stamp make a Sample (older incomplete ones are dropped and
-    counted). Its time is t = stamp − t₀, with the origin t₀ chosen by the supervisor and
+    counted). Its time is t = stamp − t₀ (no sample period is assumed anywhere: the phase
+    machine, its dwells and the reference advance with the stamps, at any rate, jittered or
+    not), with the origin t₀ chosen by the supervisor and
     carried by ``task_phase`` (keys ``origin_ns``, ``task``): before the origin is known nothing
     is published (the arm stays ``waiting``, braked); then every sample stamped ≥ t₀ goes
     through a replica of the supervisor's
