@@ -11,7 +11,8 @@ and ``jitter`` (:mod:`flexjoint_sim.publication`). Per scenario this prints:
 - faults: missed commands, and for the bring-ups the arm's final state, the controller's stale
   events and the bring-up's exit status.
 
-Lockstep scenarios (``1kHz``, ``500Hz``, ``1kHz+1ms``, ``500Hz+1ms``, ``1kHz±0.3ms``) run
+Lockstep scenarios (``1kHz``, ``500Hz``, ``1kHz+1ms``, ``500Hz+1ms``, ``1kHz±0.3ms``,
+``1kHz+0.7±0.3ms``: published 0.7–1.3 ms late, half of them after the next tick) run
 headless, in this process: the runner's plant, controller and phase machine
 (:class:`flexjoint_control.runner.Loop`) with the simulator node's lockstep rule (the same
 :class:`~flexjoint_sim.publication.PublicationQueue`: the tick at τ releases what is due before
@@ -54,6 +55,7 @@ SCENARIOS: dict[str, tuple[str, int, float, float]] = {
     "1kHz+1ms": ("lockstep", 1, 0.001, 0.0),
     "500Hz+1ms": ("lockstep", 2, 0.001, 0.0),
     "1kHz±0.3ms": ("lockstep", 1, 0.0, 0.0003),
+    "1kHz+0.7±0.3ms": ("lockstep", 1, 0.0007, 0.0003),  # half the samples one period late
     "rt_1kHz": ("realtime", 1, 0.0, 0.0),
     "rt_1kHz±0.3ms": ("realtime", 1, 0.0, 0.0003),
     "rt_500Hz": ("realtime", 2, 0.0, 0.0),
@@ -80,7 +82,7 @@ def headless_lockstep(cfg: Any, seconds: float, every: int, delay: float,
     n = math.floor(seconds * 1e9 / T + 1e-9)
     for k in range(n + 1):
         if k:
-            due = queue.pop_due(k * T + T - 1)
+            due = queue.due_before_tick(k * T)
         for s in due:  # the controller answers every sample released, in order
             ref, cmd = loop.command(s)
             answered[s.stamp_ns] = cmd.U
@@ -91,12 +93,11 @@ def headless_lockstep(cfg: Any, seconds: float, every: int, delay: float,
             counters["samples_answered"] += 1
         if k == n:
             break
-        required = queue.required()
+        required = queue.judge()
         counters["ticks"] += 1
         if required is None:
             counters["unjudged_ticks"] += 1
         else:
-            queue.judged(required)
             U = answered.pop(required)
             answered = {st: u for st, u in answered.items() if st > required}
         for _ in range(every):

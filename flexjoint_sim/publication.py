@@ -93,6 +93,12 @@ class PublicationQueue(Generic[P]):
             out.append(payload)
         return out
 
+    def due_before_tick(self, tick_ns: int) -> list[P]:
+        """Lockstep (sim time): what is released before the tick at ``tick_ns``, i.e. due
+        before ``tick_ns`` + T, the tick's wall-clock equivalent (the step it decides is
+        computed at its end)."""
+        return self.pop_due(tick_ns + self.timing.period_ns - 1)
+
     def flush(self) -> list[P]:
         """Release everything in transit now (an arm held in waiting / fault: time stands)."""
         return self.pop_due(1 << 62)
@@ -117,6 +123,9 @@ class PublicationQueue(Generic[P]):
             return None
         return stamp
 
-    def judged(self, stamp_ns: int) -> None:
-        """The tick judged the command of ``stamp_ns`` (see :meth:`required`)."""
-        self._judged_stamp_ns = stamp_ns
+    def judge(self) -> int | None:
+        """:meth:`required`, marked as judged by the coming tick."""
+        stamp = self.required()
+        if stamp is not None:
+            self._judged_stamp_ns = stamp
+        return stamp

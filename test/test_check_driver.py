@@ -361,10 +361,12 @@ def test_lockstep_simulator_passes_every_check_strictly(ros_domain_id):
 
 
 def test_a_500hz_driver_with_a_diagnostic_updater_status_name_passes_every_check(ros_domain_id):
-    # a UR-class arm: samples every 2 ms (deadlines and max_missed_commands in samples), its
-    # status named "<node>: arm" (CONTRACT.md: both names are valid)
+    # a UR-class arm: samples every 2 ms (deadlines and max_missed_commands in samples),
+    # published 1.5–1.9 ms late (in sim time: before the next tick, no loop delay), its status
+    # named "<node>: arm" (CONTRACT.md: both names are valid)
     sim = _sim("simulator.mode:=lockstep", "simulator.lockstep_timeout:=0.01",
-               "simulator.publish_every:=2", "simulator.diagnostic_name:='simulator: arm'")
+               "simulator.publish_every:=2", "simulator.transport_delay:=0.0015",
+               "simulator.jitter:=0.0002", "simulator.diagnostic_name:='simulator: arm'")
     rc, out = _check("--duration", "1", "--rate", "500", sim=sim)
     assert rc == 0, out
     assert _lines(out) == dict.fromkeys(CHECKS, "PASS"), out

@@ -35,11 +35,8 @@ def _lockstep_ticks(timing: PublicationTiming, n: int) -> list[int | None]:
     for k in range(n):
         tau = k * T
         if k:
-            q.pop_due(tau + T - 1)
-        r = q.required()
-        if r is not None:
-            q.judged(r)
-        required.append(r)
+            q.due_before_tick(tau)
+        required.append(q.judge())
         q.push((k + 1) * T, (k + 1) * T, k + 1)
     return required
 
@@ -92,8 +89,8 @@ def test_realtime_releases_by_wall_clock_and_a_tick_requires_only_what_was_relea
     assert q.next_release_ns == 50 * MS + 300_000
     assert q.pop_due(50 * MS + 299_999) == [] and q.required() is None
     assert q.pop_due(50 * MS + 300_000) == ["a"] and q.required() == 10 * MS
-    q.judged(10 * MS)
-    assert q.required() is None  # answered: the next tick is not judged until "b" is out
+    assert q.judge() == 10 * MS
+    assert q.required() is None and q.judge() is None  # answered: no tick judged until "b"
     q.push(11 * MS, 51 * MS, "b")
     q.clear()
     assert len(q) == 0 and q.next_release_ns is None

@@ -454,7 +454,9 @@ class SimulatorNode(Node):
 
     def release(self, now_ns: int | None = None) -> None:
         """Publish the samples due by ``now_ns`` (every one in transit if None)."""
-        due = self._queue.flush() if now_ns is None else self._queue.pop_due(now_ns)
+        self._publish_due(self._queue.flush() if now_ns is None else self._queue.pop_due(now_ns))
+
+    def _publish_due(self, due: list[tuple[bytes, ...]]) -> None:
         for js, ms, cs, w in due:
             # /clock = the arm's time now (the newest sample taken), then the released sample
             clock = self._cdr.clock(self._stamp_ns) if self._pub_clock is not None else b""
@@ -501,12 +503,8 @@ class SimulatorNode(Node):
         none released since the previous judged tick the held command goes on, not a miss.
         """
         with self._lock:
-            required = self._queue.required()
-            if required is None:
-                applied = self.gate.hold()
-            else:
-                applied = self.gate.tick(required)
-                self._queue.judged(required)
+            required = self._queue.judge()
+            applied = self.gate.hold() if required is None else self.gate.tick(required)
             if self._plant_failed:
                 return
             state = self._state
@@ -619,7 +617,10 @@ class SimulatorNode(Node):
             # τ + T, the tick's wall-clock equivalent; held (waiting, fault), time stands: all
             with self._lock:
                 held = self.gate.state != contract.RUNNING
-            self.release(None if held else self._stamp_ns + self.period_ns - 1)
+            if held:
+                self.release()
+            else:
+                self._publish_due(self._queue.due_before_tick(self._stamp_ns))
             required = self._queue.required()
             deadline = perf() + timeout_ns
             while required is not None and self._ok():  # None: nothing new to answer
