@@ -14,11 +14,12 @@ and ``jitter`` (:mod:`flexjoint_sim.publication`). Per scenario this prints:
 Lockstep scenarios (``1kHz``, ``500Hz``, ``1kHz+1ms``, ``500Hz+1ms``, ``1kHz±0.3ms``,
 ``1kHz+0.7±0.3ms``: published 0.7–1.3 ms late, half of them after the next tick) run
 headless, in this process: the runner's plant, controller and phase machine
-(:class:`flexjoint_control.runner.Loop`) with the simulator node's lockstep rule (the same
-:class:`~flexjoint_sim.publication.PublicationQueue`: the tick at τ releases what is due before
-τ + T and applies the command of the newest sample released, the controller answering every
-released sample at once), a few seconds per minute of task. Without delay and decimation this
-is ``flexjoint run`` bit for bit (checked here), and a lockstep bring-up over DDS is too.
+(:class:`flexjoint_control.headless.runner.Loop`) with the simulator node's lockstep rule
+(the same :class:`~flexjoint_sim.publication.PublicationQueue`: the tick at τ releases what
+is due before τ + T and applies the command of the newest sample released, the controller
+answering every released sample at once), a few seconds per minute of task. Without delay
+and decimation this is ``flexjoint run`` bit for bit (checked here), and a lockstep bring-up
+over DDS is too.
 Realtime scenarios (``rt_1kHz``, ``rt_1kHz±0.3ms``, ``rt_500Hz``, ``rt_500Hz±0.3ms``) run
 ``flexjoint bringup --mode realtime`` (supervisor + simulator + controller over DDS on
 localhost, a domain no test run holds): wall-clock delays, noisy on a loaded machine.
@@ -43,10 +44,10 @@ from _domains import claim_domain  # bench/ is on sys.path when run as a script
 
 from flexjoint_common.config import default_config_path
 from flexjoint_common.constraints import HalfPlaneSet
-from flexjoint_control.bag_arrays import read_run_arrays
-from flexjoint_control.report import RunArrays, Transition, summarize
-from flexjoint_control.runner import Loop, load_run_config, simulate
+from flexjoint_control.headless.runner import Loop, load_run_config, simulate
 from flexjoint_sim.publication import PublicationQueue, PublicationTiming
+from flexjoint_tools.report import RunArrays, Transition, summarize
+from flexjoint_tools.run_arrays import read_run_arrays
 
 #: name -> (mode, publish_every, transport_delay [s], jitter [s])
 SCENARIOS: dict[str, tuple[str, int, float, float]] = {
@@ -201,7 +202,7 @@ def main() -> int:
                 f["equals_flexjoint_run"] = bool(np.array_equal(ref.U_cmd, ra.U_cmd)
                                                  and np.array_equal(ref.q, ra.q))  # fmt: skip
         else:
-            from flexjoint_control.bringup import bringup
+            from flexjoint_tools.bringup import bringup
 
             if domain is None:
                 domain, _lock = claim_domain()

@@ -13,7 +13,7 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
 from flexjoint_common import contract
-from flexjoint_common.ros_io import status_from_diagnostics
+from flexjoint_common.ros.io import status_from_diagnostics
 from flexjoint_common.schema import ConfigError, build_section
 from flexjoint_sim.command_gate import CommandGate
 from flexjoint_sim.config import SimulatorParams
@@ -175,13 +175,13 @@ def test_controller_node_runs_its_phase_machine_and_law_at_the_stamps(ros_domain
 
     from flexjoint_common.constraints import HalfPlaneSet
     from flexjoint_common.model import build_model
-    from flexjoint_common.ros_io import SampleSerializer, joint_state_from_cdr, sample_from_fields
+    from flexjoint_common.ros.io import SampleSerializer, joint_state_from_cdr, sample_from_fields
     from flexjoint_control.config import load_control_config
-    from flexjoint_control.controller import LAWS
+    from flexjoint_control.law.controllers import LAWS
+    from flexjoint_control.law.signals import Phase
     from flexjoint_control.nodes.controller import ControllerNode
-    from flexjoint_control.reference import Phase
-    from flexjoint_control.supervisor import PhaseMachine
-    from flexjoint_control.task import TaskPlan
+    from flexjoint_control.task.phase_machine import PhaseMachine
+    from flexjoint_control.task.plan import TaskPlan
     from flexjoint_sim.config import load_sim_config
     from flexjoint_sim.plant import Plant
 
