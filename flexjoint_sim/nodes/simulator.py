@@ -531,6 +531,8 @@ class SimulatorNode(Node):
         self._take_sample(sample, stamp_ns, self._clock_ns())
         if self.mode == "realtime":
             self.release(time.perf_counter_ns())
+        else:  # what is due before the next tick (at this sample's time): at once
+            self._publish_due(self._queue.due_before_tick(stamp_ns))
         self._steps += 1
         if applied.state != self._last_state:
             self._publish_diagnostics_if_changed()
@@ -539,7 +541,7 @@ class SimulatorNode(Node):
     def _publish_diagnostics(self) -> None:
         with self._lock:
             status = self.gate.status(rate_hz=self._rate_hz)
-            stamp_ns = max(self._stamp_ns, 0)
+            stamp_ns = max(self._queue.released_stamp_ns, 0)  # the newest sample published
         status["mode"] = self.mode
         status["publish_every"] = self.timing.publish_every
         status["steps"] = self._steps
