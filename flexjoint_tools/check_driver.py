@@ -945,6 +945,8 @@ class _Probe:
         from std_srvs.srv import Trigger
 
         from flexjoint_common.ros import io as ros_io
+        from flexjoint_common.ros.events import drop_event_handlers
+
         self.ros_io = ros_io
         self.JointState = JointState
         self.Trigger = Trigger
@@ -959,8 +961,6 @@ class _Probe:
             ns = settings.namespace
             validate_namespace(ns if ns.startswith("/") else "/" + ns)
         self.node = rclpy.create_node("check_driver", namespace=settings.namespace)
-        self.executor = EventsExecutor()
-        self.executor.add_node(self.node)
         qos = ros_io.contract_qos(settings.qos_reliability)
         deep = ros_io.contract_qos(settings.qos_reliability)
         deep.depth = 10_000  # keep every sample even if this process lags
@@ -989,6 +989,9 @@ class _Probe:
         self._status: dict[str, str] | None = None
         self.pub = n.create_publisher(JointState, contract.MOTOR_COMMAND, qos)
         self.reset_client = n.create_client(Trigger, contract.RESET_FAULT)
+        drop_event_handlers(n)  # no QoS event reaches the events executor (ros.events)
+        self.executor = EventsExecutor()
+        self.executor.add_node(n)
         self.command = ros_io.CommandMessage(self.joints)
         self.law: HoldLaw | None = None
         self.commanding = False

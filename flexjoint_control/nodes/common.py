@@ -29,6 +29,7 @@ from rclpy.node import Node
 
 from flexjoint_common import contract
 from flexjoint_common.config import build_sections, default_config_path
+from flexjoint_common.ros.events import drop_event_handlers
 from flexjoint_common.ros.io import JointStateDecoder, JointStateFields
 from flexjoint_common.ros.params import (
     check_ros_types as _check_ros_types,
@@ -275,7 +276,9 @@ def spin_until_shutdown(
 
 
 def run_node(node: Node, executor_kind: str, tick: Callable[[int], bool], period: float) -> int:
-    """A node's ``run()``: its own executor, :func:`spin_until_shutdown`, shut down; 0."""
+    """A node's ``run()``: its own executor (the node's QoS event handlers dropped first:
+    :mod:`flexjoint_common.ros.events`), :func:`spin_until_shutdown`, shut down; 0."""
+    drop_event_handlers(node)
     executor = make_executor(executor_kind, node.context)
     executor.add_node(node)
     try:

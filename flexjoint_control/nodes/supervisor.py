@@ -35,7 +35,9 @@ Configuration
     reported: a warning, state ``arm_stale`` in its diagnostics, counter ``stale_events``;
     recording goes on; the controller, which must stop commanding, uses 10 ms),
     ``restart_gap`` (s, 0.5: see Task).
-    Messages the middleware reports lost (its message-lost event) are counted per topic
+    Messages the middleware reports lost (its message-lost event, polled from a wait set of the
+    node's own between callbacks, never through the events executor: a deadlock of rmw_fastrtps,
+    :mod:`flexjoint_common.ros.events`) are counted per topic
     (``lost``, and ``lost_before_origin`` for those before the task started, e.g. while a
     writer and the recorder were matching) and logged as errors.
 
@@ -92,7 +94,6 @@ from typing import Any
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped, WrenchStamped
-from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rclpy.serialization import deserialize_message
@@ -104,6 +105,7 @@ import flexjoint_bag as bagmod
 from flexjoint_common import contract
 from flexjoint_common.constraints import HalfPlaneSet
 from flexjoint_common.model import build_model
+from flexjoint_common.ros.events import EventPoller, sub_events
 from flexjoint_common.ros.io import (
     DiagnosticsMessage,
     JointStateFields,
@@ -284,8 +286,10 @@ class SupervisorNode(Node):
                 )  # fmt: skip
             self._subs[topic] = self.create_subscription(
                 _MSG_TYPES[type_name], topic, self._recorder(topic, type_name), rqos, raw=True,
-                event_callbacks=SubscriptionEventCallbacks(message_lost=self._lost_cb(topic)),
+                event_callbacks=sub_events(message_lost=self._lost_cb(topic)),
             )
+        # message-lost events polled in _tick, never armed in the events executor (ros.events)
+        self._lost_events = EventPoller(self, self._subs.values())
         self._diag_period_ns = round(s["diagnostics_period"] * NS)
         self._next_diag = 0
         duration = f"{s['duration']:g} s" if self.duration_ns else "unlimited"
@@ -569,6 +573,7 @@ class SupervisorNode(Node):
     def _tick(self, now: int) -> bool:
         if self.exit_status:
             return False  # recording failed: stop, close() finalizes the bag
+        self._lost_events.poll()  # -> _lost_cb
         if self._origin_ns is None and self._latest is not None and self._can_start():
             self._start(self._latest)
         if self._end_stamp is not None and (self._drained() or now >= self._drain_deadline):
@@ -629,6 +634,8 @@ class SupervisorNode(Node):
     def close(self) -> None:
         """Finalize the bag (idempotent) and write ``supervisor.json`` next to its files."""
         self._finished = True
+        self._lost_events.poll()  # the last counts, then the events go
+        self._lost_events.destroy()
         close_error = ""
         try:
             self.writer.close()

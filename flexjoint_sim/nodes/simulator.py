@@ -773,10 +773,13 @@ def main(args: Sequence[str] | None = None) -> int:
     try:
         from rclpy.experimental import EventsExecutor
 
+        from flexjoint_common.ros.events import drop_event_handlers
+
         try:
             node = SimulatorNode()
         except ConfigError as exc:
             return _fail(f"invalid configuration: {exc}")
+        drop_event_handlers(node)  # no QoS event reaches the events executor (ros.events)
         executor = EventsExecutor()
         executor.add_node(node)
         node.run(executor)

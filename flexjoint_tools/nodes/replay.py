@@ -296,6 +296,7 @@ class Replayer:
         import rclpy
         from rclpy.experimental import EventsExecutor
 
+        from flexjoint_common.ros.events import drop_event_handlers
         from flexjoint_common.ros.io import contract_qos, task_phase_qos
 
         self.reader, self.plan, self.context = reader, plan, context
@@ -314,8 +315,6 @@ class Replayer:
             )
             for t in plan.topics
         }
-        self.executor = EventsExecutor(context=context)
-        self.executor.add_node(self.node)
         self._arm_stamp_ns = -1
         self._arm_sub = None
         if plan.lockstep:
@@ -324,6 +323,9 @@ class Replayer:
             self._arm_sub = self.node.create_subscription(
                 JointState, contract.JOINT_STATES, self._on_arm_sample, qos, raw=True
             )
+        drop_event_handlers(self.node)  # no QoS event reaches the events executor (ros.events)
+        self.executor = EventsExecutor(context=context)
+        self.executor.add_node(self.node)
         self.published = 0
 
     # -- callbacks -------------------------------------------------------------------------------
