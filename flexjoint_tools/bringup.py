@@ -21,11 +21,9 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import ctypes
 import json
 import os
 import signal
-import subprocess
 import sys
 import tempfile
 import time
@@ -36,7 +34,9 @@ from typing import Any, TextIO
 from flexjoint_common.config import default_config_path
 from flexjoint_common.schema import ConfigError
 
-__all__ = ["BringupResult", "Node", "add_arguments", "bringup", "run"]
+from .process_group import Child, ChildSpec, ProcessGroup, StopSignals
+
+__all__ = ["EXIT_CODES", "BringupResult", "add_arguments", "bringup", "run"]
 
 MODULES = {
     "supervisor": "flexjoint_control.nodes.supervisor",
@@ -44,8 +44,28 @@ MODULES = {
     "controller": "flexjoint_control.nodes.controller",
 }
 READY_TIMEOUT = 60.0  # s for the supervisor to be ready (Python + rclpy start-up, loaded CI)
-STOP_TIMEOUTS = (10.0, 5.0, 5.0)  # s after SIGINT, SIGTERM, SIGKILL
+START_TIMEOUT = 60.0  # s default for the task to start (an arm sample and a ready controller)
+EXIT_OK = 0
+EXIT_FAILED = 1  # anything else: a node needed SIGTERM/SIGKILL, the bag was not finalized, ...
 EXIT_CONFIG = 2
+EXIT_ARM_FAULT = 3
+EXIT_NODE_DIED = 4
+EXIT_START_TIMEOUT = 5
+EXIT_WATCHDOG = 6
+EXIT_SIGNAL_BASE = 128  # + the signal number: 130 SIGINT, 143 SIGTERM, 129 SIGHUP
+#: ``flexjoint bringup``'s exit status, in the order they are decided (the first that applies).
+EXIT_CODES = {
+    EXIT_CONFIG: "invalid configuration (the node's message is printed)",
+    EXIT_SIGNAL_BASE: "+ N: stopped by signal N (SIGINT 130, SIGTERM 143, SIGHUP 129)",
+    EXIT_NODE_DIED: "a node exited (or was killed) during the run",
+    EXIT_START_TIMEOUT: "the task did not start within --start-timeout (no arm sample, or no "
+                        "ready controller)",
+    EXIT_ARM_FAULT: "the arm latched a fault during the run",
+    EXIT_WATCHDOG: "the wall-clock watchdog (--timeout) ended the run",
+    EXIT_FAILED: "another failure: a node needed SIGTERM or SIGKILL to stop, the bag was not "
+                 "finalized by the recorder (it was repaired), the recording failed",
+    EXIT_OK: "the task ran its duration, no fault, every node stopped cleanly, bag finalized",
+}
 #: Default SCHED_FIFO priority of the arm and the controller in realtime (as ros2_control's
 #: ``thread_priority``).
 REALTIME_PRIORITY = 50
@@ -78,37 +98,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="ROS_AUTOMATIC_DISCOVERY_RANGE of the nodes (default localhost, whatever "
                    "the environment says; ROS_STATIC_PEERS passes through)")
     p.add_argument("--timeout", type=float, default=None,
-                   help="wall-clock safety timeout [s] (default 60 + 3 x duration)")
+                   help="wall-clock watchdog [s] (default 60 + 3 x duration)")
+    p.add_argument("--start-timeout", type=float, default=START_TIMEOUT,
+                   help="the task must start (an arm sample and a ready controller) within this "
+                   f"many seconds of the controller's start ({START_TIMEOUT:g})")
     p.add_argument("--priority", type=int, default=None,
                    help="realtime: SCHED_FIFO priority of the simulator and controller "
                    f"processes (default {REALTIME_PRIORITY} if allowed; 0: normal scheduling); "
                    f"the supervisor gets {RECORDER_PRIORITY_OFFSET} less (at least 1)")
-
-
-@dataclass
-class Node:
-    """One node process and its log."""
-
-    name: str
-    proc: subprocess.Popen
-    log_path: Path
-    log: TextIO
-    returncode: int | None = None
-    stopped_by: str = ""  # the signal that ended it, if bring-up had to send one
-
-    def poll(self) -> int | None:
-        if self.returncode is None:
-            self.returncode = self.proc.poll()
-        return self.returncode
-
-    def tail(self, lines: int = 20) -> str:
-        if not self.log.closed:  # stop_all closed it: a failed run's report reads the file
-            self.log.flush()
-        try:
-            text = self.log_path.read_text(errors="replace")
-        except OSError:
-            return ""
-        return "\n".join(text.splitlines()[-lines:])
+    p.formatter_class = argparse.RawDescriptionHelpFormatter
+    p.epilog = "exit status:\n" + "\n".join(
+        f"  {code:3d}  {text}" for code, text in EXIT_CODES.items())
 
 
 @dataclass
@@ -125,20 +125,8 @@ class BringupResult:
     cpu_seconds: dict[str, float] = field(default_factory=dict)  # utime + stime, whole life
     cpu_run_seconds: dict[str, float] = field(default_factory=dict)  # from the origin to the end
     run_wall_time: float = 0.0  # s of wall time from the origin to the end (about)
-
-
-def _preexec(priority: int) -> Any:
-    """preexec_fn: SIGTERM when bring-up dies (Linux); SCHED_FIFO ``priority`` (> 0) for the
-    whole process (set before exec, so every thread it starts inherits it), if allowed."""
-
-    def setup() -> None:
-        with contextlib.suppress(OSError, AttributeError):
-            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM, 0, 0, 0)  # PDEATHSIG
-        if priority > 0:
-            with contextlib.suppress(OSError, AttributeError):
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-
-    return setup
+    repaired: str = ""  # what bag repair did, when the recorder could not finalize the bag
+    stop_seconds: float = 0.0  # s from the end of the run (or the signal) to every child gone
 
 
 def _is_fifo(pid: int) -> bool:
@@ -157,65 +145,31 @@ def _cpu_seconds(pid: int) -> float | None:
         return None
 
 
-class _Launcher:
+class _Launcher(ProcessGroup):
+    """The node processes: ``python -m <module> --ros-args --params-file CONFIG -p ...``."""
+
     def __init__(self, config: Path, params: list[str], env: dict[str, str], log_dir: Path):
+        super().__init__(env, log_dir)
         self.config = config
         self.params = params
-        self.env = env
-        self.log_dir = log_dir
-        self.nodes: dict[str, Node] = {}
         self.cpu: dict[str, float] = {}
         self.cpu_at_origin: dict[str, float] | None = None
         self.origin_wall = 0.0
         self.end_wall = 0.0
 
-    def start(self, name: str, extra: list[str], priority: int = 0) -> Node:
+    def start_node(self, name: str, extra: list[str], priority: int = 0) -> Child:
         cmd = [sys.executable, "-m", MODULES[name], "--ros-args", "--params-file",
                str(self.config)]  # fmt: skip
         for p in self.params + extra:
             cmd += ["-p", p]
-        log_path = self.log_dir / f"{name}.log"
-        log = open(log_path, "w")  # closed in stop_all
-        log.write(" ".join(cmd) + "\n")
-        log.flush()
-        proc = subprocess.Popen(
-            cmd, stdout=log, stderr=subprocess.STDOUT, env=self.env, text=True,
-            preexec_fn=_preexec(priority),
-        )  # fmt: skip
-        node = self.nodes[name] = Node(name, proc, log_path, log)
-        return node
+        return self.start(ChildSpec(name, cmd, priority))
 
     def sample_cpu(self) -> None:
-        for name, node in self.nodes.items():
+        for name, node in self.children.items():
             if node.poll() is None:
                 cpu = _cpu_seconds(node.proc.pid)
                 if cpu is not None:
                     self.cpu[name] = cpu
-
-    def stop(self, node: Node) -> None:
-        if node.poll() is not None:
-            return
-        self.sample_cpu()
-        for sig, timeout in zip(
-            (signal.SIGINT, signal.SIGTERM, signal.SIGKILL), STOP_TIMEOUTS, strict=True
-        ):
-            with contextlib.suppress(ProcessLookupError):
-                node.proc.send_signal(sig)
-            try:
-                node.returncode = node.proc.wait(timeout=timeout)
-            except subprocess.TimeoutExpired:
-                continue
-            if sig != signal.SIGINT:
-                node.stopped_by = signal.Signals(sig).name
-            return
-
-    def stop_all(self, order: tuple[str, ...]) -> None:
-        for name in order:
-            node = self.nodes.get(name)
-            if node is not None:
-                self.stop(node)
-        for node in self.nodes.values():
-            node.log.close()
 
 
 def _mode_of(config: Path, mode: str | None) -> str:
@@ -229,7 +183,7 @@ def _mode_of(config: Path, mode: str | None) -> str:
     return "realtime"
 
 
-def _sched(node: Node, priority: int) -> str:
+def _sched(node: Child, priority: int) -> str:
     if priority <= 0:
         return ""
     time.sleep(0.01)  # the child sets its policy before exec
@@ -238,7 +192,7 @@ def _sched(node: Node, priority: int) -> str:
     return ", normal scheduling: SCHED_FIFO refused by the OS"
 
 
-def _controller_final(node: Node | None) -> dict[str, Any]:
+def _controller_final(node: Child | None) -> dict[str, Any]:
     if node is None:
         return {}
     try:
@@ -252,7 +206,7 @@ def _controller_final(node: Node | None) -> dict[str, Any]:
     return {}
 
 
-def _config_error(node: Node) -> str:
+def _config_error(node: Child) -> str:
     """The node's 'invalid configuration' line, if it exited with status 2."""
     for line in node.tail(40).splitlines():
         if "invalid configuration" in line or "invalid ROS arguments" in line:
@@ -272,10 +226,11 @@ def bringup(
     discovery_range: str = "localhost",
     timeout: float | None = None,
     priority: int | None = None,
+    start_timeout: float = START_TIMEOUT,
     extra_params: dict[str, list[str]] | None = None,
     out: TextIO | None = None,
 ) -> BringupResult:
-    """Run the graph; the result holds the exit status (0 ok, 1 a node failed, 2 config).
+    """Run the graph; the result holds the exit status (:data:`EXIT_CODES`).
 
     ``priority``: SCHED_FIFO priority of the simulator and controller processes (None: 50 in
     realtime when the configuration or ``mode`` says realtime, if the OS allows it; 0 never);
@@ -329,81 +284,79 @@ def bringup(
     fd, ready = tempfile.mkstemp(prefix="flexjoint_ready_", suffix=".json")
     os.close(fd)
     os.unlink(ready)
-    result = BringupResult(1, bag)
-    order = ("simulator", "controller", "supervisor")
-    try:
-        sup_priority = max(priority - RECORDER_PRIORITY_OFFSET, 1) if priority > 0 else 0
-        sup = launcher.start("supervisor", [f"bag:={bag}", f"duration:={float(duration)!r}",
-                                            f"ready_file:={ready}", *law_param,
-                                            *extra.get("supervisor", [])],
-                             sup_priority)  # fmt: skip
-        deadline = time.monotonic() + READY_TIMEOUT
-        while not os.path.exists(ready):
-            if sup.poll() is not None:
-                result.status = EXIT_CONFIG if sup.returncode == EXIT_CONFIG else 1
-                result.message = f"supervisor exited ({sup.returncode}): {_config_error(sup)}"
-                return result
-            if time.monotonic() > deadline:
-                result.message = f"supervisor not ready after {READY_TIMEOUT:g} s"
-                return result
-            time.sleep(0.02)
-        say(f"supervisor ready (pid {sup.proc.pid}{_sched(sup, sup_priority)}): recording to {bag}")
-        if arm == "sim":
-            sim = launcher.start("simulator", extra.get("simulator", []), priority)
-            say(f"simulator started (pid {sim.proc.pid}{_sched(sim, priority)})")
-        ctl = launcher.start("controller", [*law_param, *extra.get("controller", [])], priority)
-        say(f"controller started (pid {ctl.proc.pid}{_sched(ctl, priority)}); logs in {log_dir}")
-        wall_deadline = time.monotonic() + timeout
-        failed = ""
-        while sup.poll() is None:
-            for node in launcher.nodes.values():
-                if node is not sup and node.poll() is not None:
-                    failed = f"{node.name} exited ({node.returncode}) during the run"
-                    break
-            if failed:
-                break
-            if time.monotonic() > wall_deadline:
-                failed = f"safety timeout: the run took longer than {timeout:g} s of wall time"
-                break
+    result = BringupResult(EXIT_FAILED, bag)
+    outcome: tuple[int, str] | None = None  # (status, why) when bring-up ended the run itself
+    stop = StopSignals()
+
+    def interrupted() -> tuple[int, str]:
+        return EXIT_SIGNAL_BASE + int(stop.signum or signal.SIGINT), f"stopped by {stop.name}"
+
+    with stop:
+        try:
+            sup_priority = max(priority - RECORDER_PRIORITY_OFFSET, 1) if priority > 0 else 0
+            sup = launcher.start_node("supervisor", [
+                f"bag:={bag}", f"duration:={float(duration)!r}", f"ready_file:={ready}",
+                *law_param, *extra.get("supervisor", [])], sup_priority)  # fmt: skip
+            deadline = time.monotonic() + READY_TIMEOUT
+            while not os.path.exists(ready) and outcome is None:
+                if stop:
+                    outcome = interrupted()
+                elif sup.poll() is not None:
+                    outcome = (EXIT_CONFIG if sup.returncode == EXIT_CONFIG else EXIT_FAILED,
+                               f"supervisor exited ({sup.returncode}): {_config_error(sup)}")
+                elif time.monotonic() > deadline:
+                    outcome = (EXIT_FAILED, f"supervisor not ready after {READY_TIMEOUT:g} s")
+                else:
+                    time.sleep(0.02)
+            if outcome is None:
+                say(f"supervisor ready (pid {sup.proc.pid}{_sched(sup, sup_priority)}): "
+                    f"recording to {bag}")  # fmt: skip
+                if arm == "sim":
+                    sim = launcher.start_node("simulator", extra.get("simulator", []), priority)
+                    say(f"simulator started (pid {sim.proc.pid}{_sched(sim, priority)})")
+                ctl = launcher.start_node("controller",
+                                          [*law_param, *extra.get("controller", [])], priority)
+                say(f"controller started (pid {ctl.proc.pid}{_sched(ctl, priority)}); logs in "
+                    f"{log_dir}")  # fmt: skip
+                outcome = _watch(launcher, sup, stop, timeout, start_timeout, interrupted)
+        except KeyboardInterrupt:  # signals not ours (bring-up outside the main thread)
+            outcome = (EXIT_SIGNAL_BASE + signal.SIGINT, "interrupted")
+        finally:
+            t_stop = time.monotonic()
+            launcher.end_wall = t_stop
             launcher.sample_cpu()
-            if launcher.cpu_at_origin is None and "origin t0" in sup.tail(200):
-                launcher.cpu_at_origin = dict(launcher.cpu)
-                launcher.origin_wall = time.monotonic()
-            time.sleep(0.05)
-        launcher.end_wall = time.monotonic()
-        if failed:
-            result.message = failed
-            for node in launcher.nodes.values():
-                if node.returncode == EXIT_CONFIG:
-                    result.status = EXIT_CONFIG
-                    result.message = f"{node.name}: {_config_error(node)}"
-        elif sup.returncode != 0:
-            result.message = f"supervisor exited ({sup.returncode})"
-        else:
-            result.status = 0
-    except KeyboardInterrupt:
-        result.message = "interrupted"
-        result.status = 130
-    finally:
-        launcher.stop_all(order)
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(ready)
-    result.nodes = {n: node.returncode for n, node in launcher.nodes.items()}
-    for name, node in launcher.nodes.items():
-        if node.returncode not in (0, None) or node.stopped_by:
-            if result.status == 0:
-                result.status = 1
-                result.message = (
-                    f"{name} did not stop cleanly (exit {node.returncode}"
-                    + (f", needed {node.stopped_by}" if node.stopped_by else "")
-                    + ")"
-                )
-    result.controller_final = _controller_final(launcher.nodes.get("controller"))
+            launcher.stop(("simulator",))  # the arm first: it brakes, nothing commands it
+            launcher.close()  # the controller and the supervisor (bag finalized) together
+            result.stop_seconds = time.monotonic() - t_stop
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(ready)
+    result.nodes = {n: node.returncode for n, node in launcher.children.items()}
+    result.controller_final = _controller_final(launcher.children.get("controller"))
     with contextlib.suppress(OSError, ValueError):
         result.summary = json.loads((bag / "supervisor.json").read_text())
-    if result.status == 0 and not result.summary.get("complete"):
-        result.status = 1
+    result.repaired = _repair_if_open(bag)
+    result.status, result.message = outcome or _supervisor_outcome(launcher, result.summary)
+    for node in launcher.children.values():
+        if node.returncode == EXIT_CONFIG and result.status != EXIT_CONFIG:
+            result.status, result.message = EXIT_CONFIG, f"{node.name}: {_config_error(node)}"
+    faults = _arm_faults(result.summary)
+    if result.status in (EXIT_OK, EXIT_WATCHDOG) and faults:
+        result.status = EXIT_ARM_FAULT
+        result.message = f"the arm latched a fault during the run ({faults}x)" + (
+            f"; {result.message}" if result.message else "")
+    if result.status == EXIT_OK:
+        for name, node in launcher.children.items():
+            if node.returncode not in (0, None) or node.stopped_by:
+                result.status = EXIT_FAILED
+                result.message = (f"{name} did not stop cleanly (exit {node.returncode}"
+                                  + (f", needed {node.stopped_by}" if node.stopped_by else "")
+                                  + ")")  # fmt: skip
+                break
+    if result.status == EXIT_OK and not result.summary.get("complete"):
+        result.status = EXIT_FAILED
         result.message = "the supervisor's summary is missing or incomplete"
+    if result.repaired:
+        result.message += ("; " if result.message else "") + f"bag repaired: {result.repaired}"
     result.cpu_seconds = dict(launcher.cpu)
     if launcher.cpu_at_origin is not None:
         result.cpu_run_seconds = {
@@ -411,10 +364,77 @@ def bringup(
         }
         result.run_wall_time = max(launcher.end_wall - launcher.origin_wall, 0.0)
     result.wall_time = time.monotonic() - t_start
-    if result.status not in (0, EXIT_CONFIG, 130):
-        for node in launcher.nodes.values():
+    if result.status not in (EXIT_OK, EXIT_CONFIG) and result.status < EXIT_SIGNAL_BASE:
+        for node in launcher.children.values():
             say(f"--- {node.name} ({node.log_path}):\n{node.tail()}")
     return result
+
+
+def _watch(launcher: _Launcher, sup: Child, stop: StopSignals, timeout: float,
+           start_timeout: float, interrupted: Any) -> tuple[int, str] | None:
+    """Watch the running graph until the supervisor exits (None: it ended the run) or bring-up
+    must end it: a signal, a node that exited, the start timeout, the watchdog."""
+    now = time.monotonic()
+    wall_deadline = now + timeout
+    start_deadline = now + start_timeout
+    while True:
+        if stop:
+            return interrupted()
+        if sup.poll() is not None:
+            return None
+        dead = launcher.exited(skip=("supervisor",))
+        if dead is not None:
+            return EXIT_NODE_DIED, f"{dead.name} exited ({dead.returncode}) during the run"
+        now = time.monotonic()
+        if now > wall_deadline:
+            return EXIT_WATCHDOG, f"watchdog: the run took longer than {timeout:g} s of wall time"
+        launcher.sample_cpu()
+        if launcher.cpu_at_origin is None:
+            log = sup.tail(200)
+            if "origin t0" in log:
+                launcher.cpu_at_origin = dict(launcher.cpu)
+                launcher.origin_wall = now
+            elif now > start_deadline:
+                what = ("no controller became ready" if "first arm sample" in log
+                        else "the arm never published")  # fmt: skip
+                return EXIT_START_TIMEOUT, (f"start timeout: the task did not start within "
+                                            f"{start_timeout:g} s ({what})")  # fmt: skip
+        time.sleep(0.05)
+
+
+def _supervisor_outcome(launcher: _Launcher, summary: dict[str, Any]) -> tuple[int, str]:
+    """(status, why) of a run the supervisor ended: 0 once it reached the duration."""
+    rc = launcher.children["supervisor"].returncode
+    if rc == 0:
+        return EXIT_OK, ""
+    if rc == EXIT_FAILED and summary.get("recording_error"):
+        return EXIT_FAILED, f"recording failed: {summary['recording_error']}"
+    return EXIT_NODE_DIED, f"supervisor exited ({rc}) during the run"
+
+
+def _arm_faults(summary: dict[str, Any]) -> int:
+    """How many times the arm latched a fault (the supervisor's count, or its last state)."""
+    n = int((summary.get("counters") or {}).get("arm_faults", 0) or 0)
+    last = (summary.get("last_diagnostics") or {}).get("arm") or {}
+    return max(n, int(last.get("state") == "fault"))
+
+
+def _repair_if_open(bag: Path) -> str:
+    """Repair the bag if the recorder did not finalize it (killed): what was done, or ''."""
+    from .bag import MAGIC, BagError, repair
+
+    files = sorted(bag.glob("*.mcap"))
+    if not files:
+        return ""
+    try:
+        with open(files[0], "rb") as fh:
+            fh.seek(0, os.SEEK_END)
+            fh.seek(max(fh.tell() - len(MAGIC), 0))
+            if fh.read() == MAGIC:
+                return ""
+        return str(repair(bag))
+    except (BagError, OSError) as exc:
+        return f"repair failed: {exc}"
 
 
 def print_summary(res: BringupResult, out: TextIO = sys.stdout) -> None:
@@ -471,7 +491,8 @@ def run(args: argparse.Namespace) -> int:
     res = bringup(
         config, duration=args.duration, bag=args.bag, mode=args.mode, law=args.controller,
         arm=args.arm, domain_id=args.domain_id, discovery_range=args.discovery_range,
-        timeout=args.timeout, priority=args.priority, out=sys.stdout,
+        timeout=args.timeout, priority=args.priority, start_timeout=args.start_timeout,
+        out=sys.stdout,
     )  # fmt: skip
     print_summary(res)
     if res.status == EXIT_CONFIG:

@@ -256,7 +256,7 @@ class SupervisorNode(Node):
         self.published = dict.fromkeys(_OWN, 0)
         self.counters = dict.fromkeys(
             ("samples", "samples_processed", "malformed", "bad_samples", "core_errors",
-             "tasks", "write_errors", "stale_events", "arm_restarts"), 0,
+             "tasks", "write_errors", "stale_events", "arm_restarts", "arm_faults"), 0,
         )  # fmt: skip
         self._stale_ns = round(s["stale_timeout"] * NS)
         self._restart_gap_ns = round(s["restart_gap"] * NS)
@@ -396,8 +396,12 @@ class SupervisorNode(Node):
         except Exception:
             return
         for st in msg.status:  # the arm's under "arm", whichever of its names it uses
-            self.last_status[contract.status_key(st.name)] = {kv.key: kv.value
-                                                              for kv in st.values}
+            key = contract.status_key(st.name)
+            values = {kv.key: kv.value for kv in st.values}
+            if (key == contract.ARM_DIAGNOSTIC_NAME and values.get("state") == contract.FAULT
+                    and self.last_status.get(key, {}).get("state") != contract.FAULT):
+                self.counters["arm_faults"] += 1  # bring-up's exit status says so
+            self.last_status[key] = values
 
     # -- the task -----------------------------------------------------------------------------
     def _on_state(self, slot: int, data: bytes) -> None:
