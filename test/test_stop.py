@@ -1,0 +1,196 @@
+"""Stopping, whatever the state: ``flexjoint bringup`` and the recorder, as real processes.
+
+What is asserted: SIGTERM to ``flexjoint bringup`` while the task runs ends it with status 143,
+every node it started is gone when it returns and the bag is finalized (MCAP magic at the end,
+readable by BagReader); an arm that never publishes ends the run with the start-timeout status
+(5); a node killed during the run gives the node-died status (4), and the others are stopped.
+The recorder, its subscriptions losing messages under a flood (best effort, the recorder
+stopped and continued so that its shared-memory ports overflow: the conditions of the
+rmw_fastrtps message-lost deadlock), ends on SIGTERM with a finalized bag and has counted the
+losses. Stop times are printed (figures on a loaded machine are noisy; not asserted).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from flexjoint_control.bag import MAGIC, BagReader
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = ROOT / "config" / "paper.yaml"
+EXIT_TIMEOUT = 60.0  # s: liveness only
+
+
+def _bringup(tmp_path: Path, *args: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "flexjoint_control.cli", "bringup", "--bag", str(tmp_path / "b"),
+         "--priority", "0", *args],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+
+
+def _wait_for_line(proc: subprocess.Popen, pattern: str, lines: list[str]) -> re.Match:
+    """Read the output until a line matches ``pattern`` (kept in ``lines``)."""
+    deadline = time.monotonic() + EXIT_TIMEOUT
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if not line:
+            break
+        lines.append(line)
+        m = re.search(pattern, line)
+        if m:
+            return m
+    raise AssertionError(f"no line matching {pattern!r}:\n{''.join(lines)}")
+
+
+def _pids(lines: list[str]) -> dict[str, int]:
+    return {m[1]: int(m[2]) for line in lines
+            if (m := re.match(r"(\w+) (?:ready|started) \(pid (\d+)", line))}  # fmt: skip
+
+
+def _gone(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    return False
+
+
+def _finish(proc: subprocess.Popen, lines: list[str]) -> str:
+    out, _ = proc.communicate(timeout=EXIT_TIMEOUT)
+    return "".join(lines) + out
+
+
+def _finalized(bag: Path) -> BagReader:
+    (mcap,) = bag.glob("*.mcap")
+    assert mcap.read_bytes()[-len(MAGIC):] == MAGIC, "the MCAP file has no footer"
+    reader = BagReader(bag)
+    assert reader.complete, reader.problem
+    return reader
+
+
+def test_sigterm_to_a_running_bringup_stops_every_node_and_finalizes_the_bag(
+    tmp_path, ros_domain_id
+):
+    proc = _bringup(tmp_path, "--mode", "realtime", "--duration", "30")
+    lines: list[str] = []
+    _wait_for_line(proc, r"controller started", lines)
+    pids = _pids(lines)
+    assert set(pids) == {"supervisor", "simulator", "controller"}, lines
+    log = tmp_path / "b.log" / "supervisor.log"
+    deadline = time.monotonic() + EXIT_TIMEOUT
+    while "origin t0" not in log.read_text() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    time.sleep(0.5)  # running: commands flow
+    t0 = time.monotonic()
+    proc.send_signal(signal.SIGTERM)
+    out = _finish(proc, lines)
+    print(f"\nSIGTERM while running: bring-up returned after {time.monotonic() - t0:.2f} s")
+    assert proc.returncode == 143, out
+    assert all(_gone(p) for p in pids.values()), (pids, out)
+    assert "status: stopped by SIGTERM" in out and "Traceback" not in out, out
+    reader = _finalized(tmp_path / "b")
+    assert reader.topics["/motor_command"].count > 0
+    summary = json.loads((tmp_path / "b" / "supervisor.json").read_text())
+    assert summary["complete"] and summary["origin_ns"] is not None
+
+
+def test_an_arm_that_never_publishes_is_a_start_timeout(tmp_path, ros_domain_id):
+    proc = _bringup(tmp_path, "--arm", "external", "--start-timeout", "2", "--duration", "5")
+    lines: list[str] = []
+    _wait_for_line(proc, r"controller started", lines)
+    pids = _pids(lines)
+    out = _finish(proc, lines)
+    assert proc.returncode == 5, out
+    assert "start timeout" in out and "the arm never published" in out, out
+    assert all(_gone(p) for p in pids.values()), (pids, out)
+    _finalized(tmp_path / "b")
+
+
+def test_a_node_killed_during_the_run_is_reported_and_the_others_stopped(
+    tmp_path, ros_domain_id
+):
+    proc = _bringup(tmp_path, "--mode", "realtime", "--duration", "30")
+    lines: list[str] = []
+    _wait_for_line(proc, r"controller started", lines)
+    pids = _pids(lines)
+    time.sleep(1.0)
+    os.kill(pids["controller"], signal.SIGKILL)
+    out = _finish(proc, lines)
+    assert proc.returncode == 4, out
+    assert "controller exited (-9) during the run" in out, out
+    assert all(_gone(p) for p in pids.values()), (pids, out)
+    _finalized(tmp_path / "b")
+
+
+_FLOOD = """
+import signal, sys, rclpy
+from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy
+from sensor_msgs.msg import JointState
+rclpy.init()
+signal.signal(signal.SIGTERM, lambda *a: sys.exit(0))
+node = rclpy.create_node("flood")
+qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                 reliability=ReliabilityPolicy.BEST_EFFORT)
+pub = node.create_publisher(JointState, "joint_states", qos)
+msg = JointState(name=["j1", "j2"], position=[0.0, 0.0], velocity=[0.0, 0.0],
+                 effort=[0.0, 0.0])
+print("flooding", flush=True)
+k = 0
+while True:
+    k += 1
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(k, 1000)
+    pub.publish(msg)
+"""
+
+
+def test_the_recorder_stops_on_sigterm_after_message_lost_events_under_load(
+    tmp_path, ros_domain_id
+):
+    ready = tmp_path / "ready.json"
+    sup = subprocess.Popen(
+        [sys.executable, "-m", "flexjoint_control.nodes.supervisor", "--ros-args",
+         "--params-file", str(PAPER), "-p", f"bag:={tmp_path / 'b'}", "-p", f"ready_file:={ready}",
+         "-p", "qos_reliability:=best_effort", "-p", "recorder_depth:=1"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+    flood = None
+    try:
+        deadline = time.monotonic() + EXIT_TIMEOUT
+        while not ready.exists() and sup.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert ready.exists(), sup.stdout.read() if sup.poll() is not None else "not ready"
+        flood = subprocess.Popen([sys.executable, "-c", _FLOOD], stdout=subprocess.PIPE,
+                                 text=True)  # fmt: skip
+        assert flood.stdout.readline().strip() == "flooding"
+        time.sleep(1.0)
+        for _ in range(15):  # the recorder stalls: its ports overflow, samples are lost
+            sup.send_signal(signal.SIGSTOP)
+            time.sleep(0.1)
+            sup.send_signal(signal.SIGCONT)
+            time.sleep(0.1)
+        t0 = time.monotonic()
+        sup.send_signal(signal.SIGTERM)  # while the flood and its losses go on
+        out, _ = sup.communicate(timeout=EXIT_TIMEOUT)
+        print(f"\nrecorder under message loss: exit {time.monotonic() - t0:.2f} s after SIGTERM")
+    finally:
+        if sup.poll() is None:
+            sup.kill()
+            sup.wait()
+        if flood is not None:
+            flood.terminate()
+            flood.wait(timeout=EXIT_TIMEOUT)
+    assert sup.returncode == 0 and "Traceback" not in out, out
+    reader = _finalized(tmp_path / "b")
+    summary = json.loads((tmp_path / "b" / "supervisor.json").read_text())
+    assert summary["recorded"]["joint_states"] == reader.topics["/joint_states"].count > 0
+    lost = sum(summary["lost_before_origin"].values()) + sum(summary["lost"].values())
+    print(f"recorded {summary['recorded']['joint_states']} joint_states, {lost} reported lost")
+    assert lost > 0, summary  # the message-lost events happened and were counted
