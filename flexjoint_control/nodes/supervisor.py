@@ -35,9 +35,9 @@ Configuration
     reported: a warning, state ``arm_stale`` in its diagnostics, counter ``stale_events``;
     recording goes on; the controller, which must stop commanding, uses 10 ms),
     ``restart_gap`` (s, 0.5: see Task).
-    Messages the middleware reports lost (its message-lost event, polled from a wait set of the
-    node's own between callbacks, never through the events executor: a deadlock of rmw_fastrtps,
-    :mod:`flexjoint_common.ros.events`) are counted per topic
+    Messages the middleware reports lost (its message-lost event, polled every 0.1 s from a wait
+    set of the node's own between callbacks, never through the events executor: a deadlock of
+    rmw_fastrtps, :mod:`flexjoint_common.ros.events`) are counted per topic
     (``lost``, and ``lost_before_origin`` for those before the task started, e.g. while a
     writer and the recorder were matching) and logged as errors.
 
@@ -163,6 +163,9 @@ _STAMPED = frozenset(
 _STATE_SLOTS = {contract.JOINT_STATES: 0, contract.MOTOR_STATES: 1, contract.CONSTRAINT_STATES: 2}
 _OWN = (contract.EE_REFERENCE, contract.EE_NOMINAL, contract.TASK_PHASE)
 _CLOCKS = ("auto", "system", "sim")
+#: ns between two polls of the message-lost events (a poll of the 11 costs ~0.3 ms on the
+#: loaded 2-core dev VM: 0.3 % of a core at this period)
+_LOST_POLL_NS = 100_000_000
 
 
 def _params() -> list[NodeParam]:
@@ -290,6 +293,7 @@ class SupervisorNode(Node):
             )
         # message-lost events polled in _tick, never armed in the events executor (ros.events)
         self._lost_events = EventPoller(self, self._subs.values())
+        self._next_lost_poll = 0
         self._diag_period_ns = round(s["diagnostics_period"] * NS)
         self._next_diag = 0
         duration = f"{s['duration']:g} s" if self.duration_ns else "unlimited"
@@ -577,7 +581,9 @@ class SupervisorNode(Node):
     def _tick(self, now: int) -> bool:
         if self.exit_status:
             return False  # recording failed: stop, close() finalizes the bag
-        self._lost_events.poll()  # -> _lost_cb
+        if now >= self._next_lost_poll:  # -> _lost_cb
+            self._next_lost_poll = now + _LOST_POLL_NS
+            self._lost_events.poll()
         if self._origin_ns is None and self._latest is not None and self._can_start():
             self._start(self._latest)
         if self._end_stamp is not None and (self._drained() or now >= self._drain_deadline):
