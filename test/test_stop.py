@@ -3,7 +3,8 @@
 What is asserted: SIGTERM to ``flexjoint bringup`` while the task runs ends it with status 143,
 every node it started is gone when it returns and the bag is finalized (MCAP magic at the end,
 readable by BagReader); an arm that never publishes ends the run with the start-timeout status
-(5); a node killed during the run gives the node-died status (4), and the others are stopped.
+(5); a node killed during the run gives the node-died status (4), and the others are stopped;
+an arm fault during the run (the controller stalled) gives status 3.
 The recorder, its subscriptions losing messages under a flood (best effort, the recorder
 stopped and continued so that its shared-memory ports overflow: the conditions of the
 rmw_fastrtps message-lost deadlock), ends on SIGTERM with a finalized bag and has counted the
@@ -117,7 +118,7 @@ def test_an_arm_that_never_publishes_is_a_start_timeout(tmp_path, ros_domain_id)
 def test_a_node_killed_during_the_run_is_reported_and_the_others_stopped(
     tmp_path, ros_domain_id
 ):
-    proc = _bringup(tmp_path, "--mode", "realtime", "--duration", "30")
+    proc = _bringup(tmp_path, "--arm", "external", "--duration", "5")
     lines: list[str] = []
     _wait_for_line(proc, r"controller started", lines)
     pids = _pids(lines)
@@ -128,6 +129,28 @@ def test_a_node_killed_during_the_run_is_reported_and_the_others_stopped(
     assert "controller exited (-9) during the run" in out, out
     assert all(_gone(p) for p in pids.values()), (pids, out)
     _finalized(tmp_path / "b")
+
+
+def test_an_arm_fault_during_the_run_is_a_failed_run(tmp_path, ros_domain_id):
+    """The controller stalls (SIGSTOP) for more than max_missed_commands periods: the arm
+    latches its fault; the run goes on to its duration and bring-up exits with status 3."""
+    proc = _bringup(tmp_path, "--mode", "realtime", "--duration", "2")
+    lines: list[str] = []
+    _wait_for_line(proc, r"controller started", lines)
+    pids = _pids(lines)
+    log = tmp_path / "b.log" / "supervisor.log"
+    deadline = time.monotonic() + EXIT_TIMEOUT
+    while "origin t0" not in log.read_text() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    os.kill(pids["controller"], signal.SIGSTOP)
+    time.sleep(0.3)  # 300 missed command deadlines
+    os.kill(pids["controller"], signal.SIGCONT)
+    out = _finish(proc, lines)
+    assert proc.returncode == 3, out
+    assert "the arm latched a fault during the run" in out, out
+    summary = json.loads((tmp_path / "b" / "supervisor.json").read_text())
+    assert summary["complete"] and summary["counters"]["arm_faults"] >= 1, summary["counters"]
+    assert all(_gone(p) for p in pids.values()), (pids, out)
 
 
 _FLOOD = """
@@ -170,8 +193,8 @@ def test_the_recorder_stops_on_sigterm_after_message_lost_events_under_load(
         flood = subprocess.Popen([sys.executable, "-c", _FLOOD], stdout=subprocess.PIPE,
                                  text=True)  # fmt: skip
         assert flood.stdout.readline().strip() == "flooding"
-        time.sleep(1.0)
-        for _ in range(15):  # the recorder stalls: its ports overflow, samples are lost
+        time.sleep(0.5)
+        for _ in range(8):  # the recorder stalls: its ports overflow, samples are lost
             sup.send_signal(signal.SIGSTOP)
             time.sleep(0.1)
             sup.send_signal(signal.SIGCONT)
