@@ -6,12 +6,18 @@ runs), then the controller, each ``python -m <module> --ros-args --params-file C
 with the same parameter file; discovery is restricted to this machine by default
 (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``). It waits for the supervisor to end the run
 (``duration`` of task time after the origin; lockstep runs as fast as the nodes go, realtime
-takes wall time), with a wall-clock safety timeout, then stops the others (SIGINT, then SIGTERM,
-then SIGKILL after timeouts; the arm first, so that the controller never leaves it commanding
-nothing), and prints where the bag is and a summary: messages per topic, the task's phases, the
-arm's last diagnostics (state, overruns, missed commands) and the controller's counters. Exit
-status 0 if every node ended cleanly and the bag is finalized, 1 if a node failed, 2 for an
-invalid configuration (the node's message is printed).
+takes wall time), then stops the others (the arm first, so that the controller never leaves it
+commanding nothing), and prints where the bag is and a summary: messages per topic, the task's
+phases, the arm's last diagnostics (state, overruns, missed commands) and the controller's
+counters.
+
+Supervision (:mod:`flexjoint_control.process_group`): bring-up ends the run itself on SIGINT,
+SIGTERM or SIGHUP, when a node exits, when the task has not started ``--start-timeout`` s after
+the controller's start (no arm sample, or no ready controller), or at the wall-clock watchdog
+``--timeout``. Stopping sends SIGINT, SIGTERM after 2 s, SIGKILL after 1 s more; a bag the
+recorder could not finalize (killed) is repaired (:func:`flexjoint_control.bag.repair`). The
+exit status says how the run went (:data:`EXIT_CODES`, also in ``--help``): 0 only when the task
+ran its duration with no arm fault, every node stopped on SIGINT and the bag is finalized.
 
 The node logs go to ``BAG.log/<node>.log``. This module imports neither ROS nor flexjoint_sim:
 it only starts processes and reads the supervisor's summary (``BAG/supervisor.json``).
