@@ -22,7 +22,7 @@ from pathlib import Path
 
 from _domains import claim_domain  # bench/ is on sys.path when run as a script
 
-from flexjoint_control.process_group import Child, ChildSpec, ProcessGroup
+from flexjoint_tools.process_group import Child, ChildSpec, ProcessGroup
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config" / "paper.yaml"
@@ -135,13 +135,13 @@ def main() -> None:
     # 4. the tools: a replay playing the bag, a check-driver run against an arm
     g = group("tools")
     try:
-        rep = g.start(ChildSpec("replay", [sys.executable, "-m", "flexjoint_control.cli",
+        rep = g.start(ChildSpec("replay", [sys.executable, "-m", "flexjoint_tools.cli",
                                            "replay", str(bag), "--loop"]))  # fmt: skip
         time.sleep(3.0)
         timed_stop(rep, sig, "playing (flexjoint replay)")
         sim = g.start(node("simulator"))
         wait_log(sim, "waiting for")
-        chk = g.start(ChildSpec("check-driver", [sys.executable, "-m", "flexjoint_control.cli",
+        chk = g.start(ChildSpec("check-driver", [sys.executable, "-m", "flexjoint_tools.cli",
                                                  "check-driver", "--duration", "20"]))  # fmt: skip
         time.sleep(6.0)
         timed_stop(chk, sig, "checking a running arm (flexjoint check-driver)")

@@ -11,11 +11,11 @@ commanding nothing), and prints where the bag is and a summary: messages per top
 phases, the arm's last diagnostics (state, overruns, missed commands) and the controller's
 counters.
 
-Supervision (:mod:`flexjoint_control.process_group`): bring-up ends the run itself on SIGINT,
+Supervision (:mod:`flexjoint_tools.process_group`): bring-up ends the run itself on SIGINT,
 SIGTERM or SIGHUP, when a node exits, when the task has not started ``--start-timeout`` s after
 the controller's start (no arm sample, or no ready controller), or at the wall-clock watchdog
 ``--timeout``. Stopping sends SIGINT, SIGTERM after 2 s, SIGKILL after 1 s more; a bag the
-recorder could not finalize (killed) is repaired (:func:`flexjoint_control.bag.repair`). The
+recorder could not finalize (killed) is repaired (:func:`flexjoint_bag.repair`). The
 exit status says how the run went (:data:`EXIT_CODES`, also in ``--help``): 0 only when the task
 ran its duration with no arm fault, every node stopped on SIGINT and the bag is finalized.
 
@@ -427,7 +427,8 @@ def _arm_faults(summary: dict[str, Any]) -> int:
 
 def _repair_if_open(bag: Path) -> str:
     """Repair the bag if the recorder did not finalize it (killed): what was done, or ''."""
-    from .bag import MAGIC, BagError, repair
+    from flexjoint_bag import BagError, repair
+    from flexjoint_bag.mcap import MAGIC
 
     files = sorted(bag.glob("*.mcap"))
     if not files:

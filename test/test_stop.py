@@ -22,7 +22,8 @@ import sys
 import time
 from pathlib import Path
 
-from flexjoint_control.bag import MAGIC, BagReader
+from flexjoint_bag import BagReader
+from flexjoint_bag.mcap import MAGIC
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "config" / "paper.yaml"
@@ -31,7 +32,7 @@ EXIT_TIMEOUT = 60.0  # s: liveness only
 
 def _bringup(tmp_path: Path, *args: str) -> subprocess.Popen:
     return subprocess.Popen(
-        [sys.executable, "-m", "flexjoint_control.cli", "bringup", "--bag", str(tmp_path / "b"),
+        [sys.executable, "-m", "flexjoint_tools.cli", "bringup", "--bag", str(tmp_path / "b"),
          "--priority", "0", *args],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )  # fmt: skip
