@@ -50,6 +50,17 @@ def wait_log(child: Child, text: str) -> None:
         time.sleep(0.05)
 
 
+def running(g: ProcessGroup, bag: Path) -> tuple[Child, Child, Child]:
+    """Supervisor (recording to ``bag``), simulator, controller; 2 s after the task's origin."""
+    sup = g.start(node("supervisor", f"bag:={bag}"))
+    wait_log(sup, "ready: recording")
+    sim = g.start(node("simulator"))
+    ctl = g.start(node("controller"))
+    wait_log(sup, "origin t0")
+    time.sleep(2.0)
+    return sup, sim, ctl
+
+
 def timed_stop(child: Child, sig: int, state: str) -> None:
     t0 = time.monotonic()
     child.proc.send_signal(sig)
@@ -97,12 +108,7 @@ def main() -> None:
     # 2. running, then the controller gone (the arm faults on missed commands), then arm gone
     g = group("fault")
     try:
-        sup = g.start(node("supervisor", f"bag:={tmp / 'fault.bag'}"))
-        wait_log(sup, "ready: recording")
-        sim = g.start(node("simulator"))
-        ctl = g.start(node("controller"))
-        wait_log(sup, "origin t0")
-        time.sleep(2.0)
+        sup, sim, ctl = running(g, tmp / "fault.bag")
         timed_stop(ctl, sig, "running")
         time.sleep(1.0)  # max_missed_commands periods without a command: the arm faults
         timed_stop(sim, sig, "arm faulted (controller gone)")
@@ -119,12 +125,7 @@ def main() -> None:
     g = group("running")
     bag = tmp / "running.bag"
     try:
-        sup = g.start(node("supervisor", f"bag:={bag}"))
-        wait_log(sup, "ready: recording")
-        sim = g.start(node("simulator"))
-        ctl = g.start(node("controller"))
-        wait_log(sup, "origin t0")
-        time.sleep(2.0)
+        sup, sim, ctl = running(g, bag)
         timed_stop(sup, sig, "running (recording)")
         timed_stop(sim, sig, "running")
         time.sleep(0.5)

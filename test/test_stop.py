@@ -30,12 +30,28 @@ PAPER = ROOT / "config" / "paper.yaml"
 EXIT_TIMEOUT = 60.0  # s: liveness only
 
 
-def _bringup(tmp_path: Path, *args: str) -> subprocess.Popen:
-    return subprocess.Popen(
+def _bringup(tmp_path: Path, *args: str) -> tuple[subprocess.Popen, list[str], dict[str, int]]:
+    """``flexjoint bringup ARGS`` started, once its controller is: (process, output lines so
+    far, pid of each node)."""
+    proc = subprocess.Popen(
         [sys.executable, "-m", "flexjoint_tools.cli", "bringup", "--bag", str(tmp_path / "b"),
          "--priority", "0", *args],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )  # fmt: skip
+    lines: list[str] = []
+    _wait_for_line(proc, r"controller started", lines)
+    return proc, lines, _pids(lines)
+
+
+def _ended(proc: subprocess.Popen, lines: list[str], pids: dict[str, int], status: int) -> str:
+    """Bring-up's whole output, once it exited with ``status`` and every node it started is
+    gone."""
+    out, _ = proc.communicate(timeout=EXIT_TIMEOUT)
+    out = "".join(lines) + out
+    assert proc.returncode == status, out
+    assert all(_gone(p) for p in pids.values()), (pids, out)
+    assert "Traceback" not in out, out
+    return out
 
 
 def _wait_for_line(proc: subprocess.Popen, pattern: str, lines: list[str]) -> re.Match:
@@ -52,6 +68,14 @@ def _wait_for_line(proc: subprocess.Popen, pattern: str, lines: list[str]) -> re
     raise AssertionError(f"no line matching {pattern!r}:\n{''.join(lines)}")
 
 
+def _wait_for_origin(tmp_path: Path) -> None:
+    """Until the supervisor has chosen the task's origin (its log says so)."""
+    log = tmp_path / "b.log" / "supervisor.log"
+    deadline = time.monotonic() + EXIT_TIMEOUT
+    while "origin t0" not in log.read_text() and time.monotonic() < deadline:
+        time.sleep(0.05)
+
+
 def _pids(lines: list[str]) -> dict[str, int]:
     return {m[1]: int(m[2]) for line in lines
             if (m := re.match(r"(\w+) (?:ready|started) \(pid (\d+)", line))}  # fmt: skip
@@ -65,11 +89,6 @@ def _gone(pid: int) -> bool:
     return False
 
 
-def _finish(proc: subprocess.Popen, lines: list[str]) -> str:
-    out, _ = proc.communicate(timeout=EXIT_TIMEOUT)
-    return "".join(lines) + out
-
-
 def _finalized(bag: Path) -> BagReader:
     (mcap,) = bag.glob("*.mcap")
     assert mcap.read_bytes()[-len(MAGIC):] == MAGIC, "the MCAP file has no footer"
@@ -81,23 +100,15 @@ def _finalized(bag: Path) -> BagReader:
 def test_sigterm_to_a_running_bringup_stops_every_node_and_finalizes_the_bag(
     tmp_path, ros_domain_id
 ):
-    proc = _bringup(tmp_path, "--mode", "realtime", "--duration", "30")
-    lines: list[str] = []
-    _wait_for_line(proc, r"controller started", lines)
-    pids = _pids(lines)
+    proc, lines, pids = _bringup(tmp_path, "--mode", "realtime", "--duration", "30")
     assert set(pids) == {"supervisor", "simulator", "controller"}, lines
-    log = tmp_path / "b.log" / "supervisor.log"
-    deadline = time.monotonic() + EXIT_TIMEOUT
-    while "origin t0" not in log.read_text() and time.monotonic() < deadline:
-        time.sleep(0.1)
+    _wait_for_origin(tmp_path)
     time.sleep(0.5)  # running: commands flow
     t0 = time.monotonic()
     proc.send_signal(signal.SIGTERM)
-    out = _finish(proc, lines)
+    out = _ended(proc, lines, pids, 143)
     print(f"\nSIGTERM while running: bring-up returned after {time.monotonic() - t0:.2f} s")
-    assert proc.returncode == 143, out
-    assert all(_gone(p) for p in pids.values()), (pids, out)
-    assert "status: stopped by SIGTERM" in out and "Traceback" not in out, out
+    assert "status: stopped by SIGTERM" in out, out
     reader = _finalized(tmp_path / "b")
     assert reader.topics["/motor_command"].count > 0
     summary = json.loads((tmp_path / "b" / "supervisor.json").read_text())
@@ -105,53 +116,36 @@ def test_sigterm_to_a_running_bringup_stops_every_node_and_finalizes_the_bag(
 
 
 def test_an_arm_that_never_publishes_is_a_start_timeout(tmp_path, ros_domain_id):
-    proc = _bringup(tmp_path, "--arm", "external", "--start-timeout", "2", "--duration", "5")
-    lines: list[str] = []
-    _wait_for_line(proc, r"controller started", lines)
-    pids = _pids(lines)
-    out = _finish(proc, lines)
-    assert proc.returncode == 5, out
+    proc, lines, pids = _bringup(tmp_path, "--arm", "external", "--start-timeout", "2",
+                                 "--duration", "5")  # fmt: skip
+    out = _ended(proc, lines, pids, 5)
     assert "start timeout" in out and "the arm never published" in out, out
-    assert all(_gone(p) for p in pids.values()), (pids, out)
     _finalized(tmp_path / "b")
 
 
 def test_a_node_killed_during_the_run_is_reported_and_the_others_stopped(
     tmp_path, ros_domain_id
 ):
-    proc = _bringup(tmp_path, "--arm", "external", "--duration", "5")
-    lines: list[str] = []
-    _wait_for_line(proc, r"controller started", lines)
-    pids = _pids(lines)
+    proc, lines, pids = _bringup(tmp_path, "--arm", "external", "--duration", "5")
     time.sleep(1.0)
     os.kill(pids["controller"], signal.SIGKILL)
-    out = _finish(proc, lines)
-    assert proc.returncode == 4, out
+    out = _ended(proc, lines, pids, 4)
     assert "controller exited (-9) during the run" in out, out
-    assert all(_gone(p) for p in pids.values()), (pids, out)
     _finalized(tmp_path / "b")
 
 
 def test_an_arm_fault_during_the_run_is_a_failed_run(tmp_path, ros_domain_id):
     """The controller stalls (SIGSTOP) for more than max_missed_commands periods: the arm
     latches its fault; the run goes on to its duration and bring-up exits with status 3."""
-    proc = _bringup(tmp_path, "--mode", "realtime", "--duration", "2")
-    lines: list[str] = []
-    _wait_for_line(proc, r"controller started", lines)
-    pids = _pids(lines)
-    log = tmp_path / "b.log" / "supervisor.log"
-    deadline = time.monotonic() + EXIT_TIMEOUT
-    while "origin t0" not in log.read_text() and time.monotonic() < deadline:
-        time.sleep(0.05)
+    proc, lines, pids = _bringup(tmp_path, "--mode", "realtime", "--duration", "2")
+    _wait_for_origin(tmp_path)
     os.kill(pids["controller"], signal.SIGSTOP)
     time.sleep(0.3)  # 300 missed command deadlines
     os.kill(pids["controller"], signal.SIGCONT)
-    out = _finish(proc, lines)
-    assert proc.returncode == 3, out
+    out = _ended(proc, lines, pids, 3)
     assert "the arm latched a fault during the run" in out, out
     summary = json.loads((tmp_path / "b" / "supervisor.json").read_text())
     assert summary["complete"] and summary["counters"]["arm_faults"] >= 1, summary["counters"]
-    assert all(_gone(p) for p in pids.values()), (pids, out)
 
 
 _FLOOD = """
