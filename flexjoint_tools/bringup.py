@@ -251,6 +251,8 @@ def bringup(
 
     if duration < 0:
         raise ConfigError("--duration", f"must be >= 0, got {duration:g}")
+    if not start_timeout > 0:
+        raise ConfigError("--start-timeout", f"must be > 0, got {start_timeout:g}")
     if domain_id is not None and not 0 <= domain_id <= 232:
         raise ConfigError("--domain-id", f"must be in 0..232, got {domain_id}")
     config = Path(config) if config is not None else default_config_path()
