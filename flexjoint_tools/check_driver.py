@@ -102,6 +102,7 @@ from flexjoint_common.config import (
 )
 from flexjoint_common.constraints import HalfPlaneSet
 from flexjoint_common.model import ArmModel, build_model
+from flexjoint_common.ros.signals import STOP
 from flexjoint_common.schema import ConfigError, read_param_file
 
 __all__ = [
@@ -1099,6 +1100,8 @@ class _Probe:
         rec.clock[:] = [self.ros_io.time_to_ns(m.clock) for _, m in messages(contract.CLOCK)]
 
     def _spin(self) -> None:
+        if STOP:  # SIGINT / SIGTERM (flexjoint_common.ros.signals)
+            raise KeyboardInterrupt
         self.executor.spin_once(timeout_sec=0.01)
         if self.commanding and not self.expect_fault and self.state() == contract.FAULT:
             self.commanding = False
@@ -1412,7 +1415,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace, out: Callable[[str], None] = print) -> int:
-    """Run the check (``flexjoint check-driver``); 0 if every check passes, 1 otherwise."""
+    """Run the check (``flexjoint check-driver``); 0 if every check passes, 1 otherwise, 130
+    when interrupted (SIGINT, SIGTERM: from now on, even while rclpy is still being imported)."""
+    STOP.install()
     for name, value, ok in (
         ("--duration", args.duration, args.duration > 0),
         ("--timeout", args.timeout, args.timeout > 0),
@@ -1433,13 +1438,16 @@ def run(args: argparse.Namespace, out: Callable[[str], None] = print) -> int:
     import rclpy
     from rclpy.exceptions import NameValidationException
     from rclpy.executors import ExternalShutdownException
+    from rclpy.signals import SignalHandlerOptions
 
     from flexjoint_common.ros.env import TOOL_DEFAULTS, apply_defaults
 
     # this machine only unless the environment says otherwise (ROS_AUTOMATIC_DISCOVERY_RANGE,
     # ROS_STATIC_PEERS: README, "Running across machines"), synchronous publication (ros_env)
     apply_defaults(TOOL_DEFAULTS)
-    rclpy.init(args=["check_driver"])
+    # SIGINT / SIGTERM only set STOP, which the spin loop turns into KeyboardInterrupt: rclpy's
+    # own handlers shut the context down under a running sequence, which then went on
+    rclpy.init(args=["check_driver"], signal_handler_options=SignalHandlerOptions.NO)
     probe = None
     interrupted = False
     try:
