@@ -6,10 +6,10 @@ runs), then the controller, each ``python -m <module> --ros-args --params-file C
 with the same parameter file; discovery is restricted to this machine by default
 (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``). It waits for the supervisor to end the run
 (``duration`` of task time after the origin; lockstep runs as fast as the nodes go, realtime
-takes wall time), then stops the others (the arm first, so that the controller never leaves it
-commanding nothing), and prints where the bag is and a summary: messages per topic, the task's
-phases, the arm's last diagnostics (state, overruns, missed commands) and the controller's
-counters.
+takes wall time), then stops the others (all together: within the 2 s a node has to stop; the
+simulated arm brakes when its commands stop), and prints where the bag is and a summary:
+messages per topic, the task's phases, the arm's last diagnostics (state, overruns, missed
+commands) and the controller's counters.
 
 Supervision (:mod:`flexjoint_tools.process_group`): bring-up ends the run itself on SIGINT,
 SIGTERM or SIGHUP, when a node exits, when the task has not started ``--start-timeout`` s after
@@ -333,8 +333,7 @@ def bringup(
             t_stop = time.monotonic()
             launcher.end_wall = t_stop
             launcher.sample_cpu()
-            launcher.stop(("simulator",))  # the arm first: it brakes, nothing commands it
-            launcher.close()  # the controller and the supervisor (bag finalized) together
+            launcher.close()  # every node still running, together (the supervisor finalizes)
             result.stop_seconds = time.monotonic() - t_stop
             with contextlib.suppress(FileNotFoundError):
                 os.unlink(ready)
