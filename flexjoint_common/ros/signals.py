@@ -5,12 +5,17 @@ publishing; that publish then raises ("publisher's context is invalid") and the 
 traceback instead of closing cleanly (the supervisor must finalize its bag). The nodes therefore
 initialise rclpy without its handlers (:func:`init_ros`) and install these, which only record
 the request: the spin loop ends between callbacks, the node closes, then rclpy shuts down.
+While a node is being built (:meth:`StopRequest.interrupting`: seconds on a loaded machine, the
+task plan and the compiled kernels), a signal also raises KeyboardInterrupt, so that a node
+stopped during its start-up ends at once too; one that owns something to finalize from some
+point of its construction on (the recorder's bag) calls :meth:`StopRequest.defer` there.
 """
 
 from __future__ import annotations
 
+import contextlib
 import signal
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from types import FrameType
 
 __all__ = ["STOP", "StopRequest", "init_ros"]
@@ -21,6 +26,7 @@ class StopRequest:
 
     def __init__(self) -> None:
         self.signum: int | None = None
+        self._interrupt = False
 
     def install(self) -> None:
         for sig in (signal.SIGINT, signal.SIGTERM):
@@ -28,6 +34,25 @@ class StopRequest:
 
     def _on_signal(self, signum: int, frame: FrameType | None) -> None:
         self.signum = signum
+        if self._interrupt:
+            self._interrupt = False
+            raise KeyboardInterrupt
+
+    @contextlib.contextmanager
+    def interrupting(self) -> Iterator[None]:
+        """Inside (a node's construction), SIGINT / SIGTERM raise KeyboardInterrupt as well,
+        until :meth:`defer`; at once if a stop was already asked for."""
+        if self:
+            raise KeyboardInterrupt
+        self._interrupt = True
+        try:
+            yield
+        finally:
+            self._interrupt = False
+
+    def defer(self) -> None:
+        """From now on signals only record the request (something must be finalized)."""
+        self._interrupt = False
 
     def __bool__(self) -> bool:
         return self.signum is not None

@@ -324,7 +324,8 @@ def node_main(
     status = 0
     try:
         try:
-            node = make_node()
+            with STOP.interrupting():  # a stop during the start-up: at once (ros.signals)
+                node = make_node()
         except ConfigError as exc:
             return _fail(prog, f"invalid configuration: {exc}")
         status = int(node.run() or 0)

@@ -116,6 +116,7 @@ from flexjoint_common.ros.io import (
     task_phase_cdr,
     task_phase_qos,
 )
+from flexjoint_common.ros.signals import STOP
 from flexjoint_common.ros.throttled_log import ThrottledLog
 from flexjoint_common.schema import ConfigError
 from flexjoint_control.law.controllers import LAWS
@@ -231,6 +232,7 @@ class SupervisorNode(Node):
             "flexjoint.recorder": NODE_NAME,
             "flexjoint.log_clock": clock,
         }  # fmt: skip
+        STOP.defer()  # the bag exists from here on: a stop must reach close() (ros.signals)
         try:
             self.writer = bagmod.BagWriter(self.bag_path, custom_data=custom)
         except bagmod.BagError as exc:

@@ -776,7 +776,8 @@ def main(args: Sequence[str] | None = None) -> int:
         from flexjoint_common.ros.events import drop_event_handlers
 
         try:
-            node = SimulatorNode()
+            with STOP.interrupting():  # a stop during the start-up: at once (ros.signals)
+                node = SimulatorNode()
         except ConfigError as exc:
             return _fail(f"invalid configuration: {exc}")
         drop_event_handlers(node)  # no QoS event reaches the events executor (ros.events)
