@@ -15,6 +15,7 @@ setup(
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", glob("config/*.yaml")),
+        (f"share/{PACKAGE}/launch", glob("launch/*.launch.xml")),
     ],
     install_requires=["setuptools"],
     zip_safe=True,
@@ -31,6 +32,7 @@ setup(
             "controller = flexjoint_control.nodes.controller:main",
             "supervisor = flexjoint_control.nodes.supervisor:main",
             "replay = flexjoint_tools.nodes.replay:main",
+            "markers = flexjoint_tools.nodes.markers:main",
         ],
     },
 )

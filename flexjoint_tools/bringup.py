@@ -1,9 +1,13 @@
 """``flexjoint bringup``: the ROS graph as separate processes, a stand-in for ``ros2 launch``.
 
-Starts the supervisor (recorder and phase logic) and waits until it is ready (its
-``ready_file``), then the simulator (unless ``--arm external``: a driver or simulator already
-runs), then the controller, each ``python -m <module> --ros-args --params-file CONFIG -p ...``
-with the same parameter file; discovery is restricted to this machine by default
+The nodes and their command lines come from the launch file ``ros2 launch`` runs
+(``launch/paper.launch.xml``, or ``launch/control.launch.xml`` with ``--arm external``, or
+``--launch FILE``; :mod:`flexjoint_tools.launch_xml`), with its arguments ``params_file``,
+``mode``, ``bag``, ``duration`` and ``namespace`` set from the options. Starts the supervisor
+(recorder and phase logic) and waits until it is ready (its ``ready_file``), then the markers,
+the simulator (unless ``--arm external``: a driver or simulator already runs) and the
+controller, each ``python -m <module> --ros-args -r __node:=NAME ...`` with the node's
+parameters as the launch file gives them; discovery is restricted to this machine by default
 (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``). It waits for the supervisor to end the run
 (``duration`` of task time after the origin; lockstep runs as fast as the nodes go, realtime
 takes wall time), then stops the others (all together: within the 2 s a node has to stop; the
@@ -40,15 +44,18 @@ from typing import Any, TextIO
 from flexjoint_common.config import default_config_path
 from flexjoint_common.schema import ConfigError
 
+from .launch_xml import LaunchError, NodeSpec, load_launch, package_share
 from .process_group import Child, ChildSpec, ProcessGroup, StopSignals
 
 __all__ = ["EXIT_CODES", "BringupResult", "add_arguments", "bringup", "run"]
 
-MODULES = {
+MODULES = {  # the executables bring-up starts (a launch file's ``exec``) -> their module
     "supervisor": "flexjoint_control.nodes.supervisor",
     "simulator": "flexjoint_sim.nodes.simulator",
     "controller": "flexjoint_control.nodes.controller",
+    "markers": "flexjoint_tools.nodes.markers",
 }
+LAUNCH_FILES = {"sim": "paper.launch.xml", "external": "control.launch.xml"}  # by --arm
 READY_TIMEOUT = 60.0  # s for the supervisor to be ready (Python + rclpy start-up, loaded CI)
 START_TIMEOUT = 60.0  # s default for the task to start (an arm sample and a ready controller)
 EXIT_OK = 0
@@ -80,6 +87,10 @@ REALTIME_PRIORITY = 50
 #: scheduling, a loaded 2-core machine made it lose hundreds of messages per minute: its shared
 #: memory port overflowed while its receive thread waited for a CPU; bench/realtime_loop.py).
 RECORDER_PRIORITY_OFFSET = 10
+#: The markers node, in realtime: SCHED_FIFO at the lowest priority, below every node of the
+#: loop, above the machine's other work (at normal scheduling, beside the three SCHED_FIFO nodes
+#: on a loaded 2-core machine, it had not finished importing after 20 s).
+MARKERS_PRIORITY = 1
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -97,6 +108,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="control.law (default: the configuration's)")
     p.add_argument("--arm", choices=("sim", "external"), default="sim",
                    help="start the simulator (sim) or use an arm already publishing (external)")
+    p.add_argument("--launch", type=Path, default=None, metavar="FILE",
+                   help="launch file of the nodes (default launch/paper.launch.xml, "
+                   "launch/control.launch.xml with --arm external)")
+    p.add_argument("--namespace", default="",
+                   help="namespace of the nodes and the arm's topics (default: none)")
     p.add_argument("--domain-id", type=int, default=None,
                    help="ROS_DOMAIN_ID of the nodes (default: the environment's)")
     p.add_argument("--discovery-range", choices=("localhost", "subnet", "system_default"),
@@ -111,7 +127,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--priority", type=int, default=None,
                    help="realtime: SCHED_FIFO priority of the simulator and controller "
                    f"processes (default {REALTIME_PRIORITY} if allowed; 0: normal scheduling); "
-                   f"the supervisor gets {RECORDER_PRIORITY_OFFSET} less (at least 1)")
+                   f"the supervisor gets {RECORDER_PRIORITY_OFFSET} less (at least 1), the markers "
+                   f"{MARKERS_PRIORITY}")
     p.formatter_class = argparse.RawDescriptionHelpFormatter
     p.epilog = "exit status:\n" + "\n".join(
         f"  {code:3d}  {text}" for code, text in EXIT_CODES.items())
@@ -151,23 +168,54 @@ def _cpu_seconds(pid: int) -> float | None:
         return None
 
 
-class _Launcher(ProcessGroup):
-    """The node processes: ``python -m <module> --ros-args --params-file CONFIG -p ...``."""
+def node_specs(
+    launch: Path | None, arm: str, args: dict[str, str]
+) -> dict[str, NodeSpec]:
+    """The launch file's nodes bring-up starts, by executable (ConfigError naming the file and
+    line for syntax it does not support, an executable it does not know, a node it lacks)."""
+    if launch is None:
+        try:
+            launch = package_share("flexjoint") / "launch" / LAUNCH_FILES[arm]
+        except LookupError as exc:
+            raise ConfigError("--launch", str(exc)) from None
+    try:
+        specs = load_launch(launch, args)
+    except LaunchError as exc:
+        raise ConfigError("--launch", str(exc)) from None
+    out: dict[str, NodeSpec] = {}
+    for spec in specs:
+        if spec.package != "flexjoint" or spec.executable not in MODULES:
+            raise ConfigError("--launch", f"{spec.source}: bring-up starts flexjoint's "
+                              f"{', '.join(MODULES)}, not {spec.package} {spec.executable}")
+        if spec.executable in out:
+            raise ConfigError("--launch", f"{spec.source}: a second {spec.executable} node")
+        out[spec.executable] = spec
+    if "supervisor" not in out or "controller" not in out:
+        raise ConfigError("--launch", f"{launch}: bring-up needs a supervisor and a controller")
+    if arm == "external" and "simulator" in out:
+        raise ConfigError("--launch", f"{out['simulator'].source}: a simulator node, but the "
+                          "arm is external")  # fmt: skip
+    return out
 
-    def __init__(self, config: Path, params: list[str], env: dict[str, str], log_dir: Path):
+
+class _Launcher(ProcessGroup):
+    """The node processes: ``python -m <module> ARGS --ros-args ...`` from their launch specs."""
+
+    def __init__(self, specs: dict[str, NodeSpec], env: dict[str, str], log_dir: Path):
         super().__init__(env, log_dir)
-        self.config = config
-        self.params = params
+        self.specs = specs
         self.cpu: dict[str, float] = {}
         self.cpu_at_origin: dict[str, float] | None = None
         self.origin_wall = 0.0
         self.end_wall = 0.0
 
     def start_node(self, name: str, extra: list[str], priority: int = 0) -> Child:
-        cmd = [sys.executable, "-m", MODULES[name], "--ros-args", "--params-file",
-               str(self.config)]  # fmt: skip
-        for p in self.params + extra:
+        spec = self.specs[name]
+        cmd = [sys.executable, "-m", MODULES[name], *spec.args, *spec.ros_args()]
+        for p in extra:
             cmd += ["-p", p]
+        if spec.env:  # the launch file's <env>: env(1) sets them and execs the node
+            cmd = ["env", *(f"{k}={v}" for k, v in spec.env), *cmd]
         return self.start(ChildSpec(name, cmd, priority))
 
     def sample_cpu(self) -> None:
@@ -234,6 +282,8 @@ def bringup(
     priority: int | None = None,
     start_timeout: float = START_TIMEOUT,
     extra_params: dict[str, list[str]] | None = None,
+    launch: Path | None = None,
+    namespace: str = "",
     out: TextIO | None = None,
 ) -> BringupResult:
     """Run the graph; the result holds the exit status (:data:`EXIT_CODES`).
@@ -241,7 +291,9 @@ def bringup(
     ``priority``: SCHED_FIFO priority of the simulator and controller processes (None: 50 in
     realtime when the configuration or ``mode`` says realtime, if the OS allows it; 0 never);
     the supervisor's is ``RECORDER_PRIORITY_OFFSET`` lower (at least 1), 0 when ``priority`` is.
-    ``extra_params`` maps a node name to further ``-p`` parameters.
+    ``extra_params`` maps a node name to further ``-p`` parameters. ``launch``: the launch
+    file (default by ``arm``, :data:`LAUNCH_FILES`), whose arguments get ``config``, the mode,
+    ``bag``, ``duration`` and ``namespace``.
     """
     t_start = time.monotonic()
 
@@ -276,9 +328,9 @@ def bringup(
     env.pop("ROS_LOCALHOST_ONLY", None)  # deprecated; conflicts with the range
     if domain_id is not None:
         env["ROS_DOMAIN_ID"] = str(domain_id)
-    params: list[str] = []
-    if mode is not None:
-        params.append(f"simulator.mode:={mode}")
+    launch_args = {"params_file": str(config.absolute()), "mode": _mode_of(config, mode),
+                   "bag": str(bag), "duration": repr(float(duration)), "namespace": namespace}
+    specs = node_specs(launch, arm, launch_args)
     extra = {k: list(v) for k, v in (extra_params or {}).items()}
     law_param = [f"control.law:={law}"] if law is not None else []
     if timeout is None:
@@ -288,7 +340,7 @@ def bringup(
     if not 0 <= priority <= 99:
         raise ConfigError("--priority", f"must be in 0..99, got {priority}")
 
-    launcher = _Launcher(config, params, env, log_dir)
+    launcher = _Launcher(specs, env, log_dir)
     fd, ready = tempfile.mkstemp(prefix="flexjoint_ready_", suffix=".json")
     os.close(fd)
     os.unlink(ready)
@@ -303,8 +355,8 @@ def bringup(
         try:
             sup_priority = max(priority - RECORDER_PRIORITY_OFFSET, 1) if priority > 0 else 0
             sup = launcher.start_node("supervisor", [
-                f"bag:={bag}", f"duration:={float(duration)!r}", f"ready_file:={ready}",
-                *law_param, *extra.get("supervisor", [])], sup_priority)  # fmt: skip
+                f"ready_file:={ready}", *law_param, *extra.get("supervisor", [])],
+                sup_priority)  # fmt: skip
             deadline = time.monotonic() + READY_TIMEOUT
             while not os.path.exists(ready) and outcome is None:
                 if stop:
@@ -319,6 +371,9 @@ def bringup(
             if outcome is None:
                 say(f"supervisor ready (pid {sup.proc.pid}{_sched(sup, sup_priority)}): "
                     f"recording to {bag}")  # fmt: skip
+                if "markers" in specs:  # first: it waits for no one; its start-up takes a while
+                    launcher.start_node("markers", extra.get("markers", []),
+                                        MARKERS_PRIORITY if priority else 0)  # fmt: skip
                 if arm == "sim":
                     sim = launcher.start_node("simulator", extra.get("simulator", []), priority)
                     say(f"simulator started (pid {sim.proc.pid}{_sched(sim, priority)})")
@@ -500,7 +555,7 @@ def run(args: argparse.Namespace) -> int:
         config, duration=args.duration, bag=args.bag, mode=args.mode, law=args.controller,
         arm=args.arm, domain_id=args.domain_id, discovery_range=args.discovery_range,
         timeout=args.timeout, priority=args.priority, start_timeout=args.start_timeout,
-        out=sys.stdout,
+        launch=args.launch, namespace=args.namespace, out=sys.stdout,
     )  # fmt: skip
     print_summary(res)
     if res.status == EXIT_CONFIG:

@@ -285,6 +285,9 @@ COMMANDS: dict[str, Command] = {
     "bringup": ("the nodes over DDS: supervisor (recorder), simulator, controller (ROS 2)",
                 lambda p: importlib.import_module("flexjoint_tools.bringup").add_arguments(p),
                 lambda a: importlib.import_module("flexjoint_tools.bringup").run(a)),
+    "snapshot": ("one instant of a bring-up's arm_markers drawn as a PNG",
+                 lambda p: importlib.import_module("flexjoint_tools.snapshot").add_arguments(p),
+                 lambda a: importlib.import_module("flexjoint_tools.snapshot").run(a)),
     "check-driver": ("conformance check of a live, idle arm against CONTRACT.md (ROS 2)",
                      lambda p: importlib.import_module("flexjoint_tools.check_driver")
                      .add_arguments(p),

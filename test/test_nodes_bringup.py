@@ -1,12 +1,16 @@
 """``flexjoint bringup`` over real DDS: supervisor (recorder + phase logic), simulator and
 controller as separate processes, in realtime and lockstep.
 
-What is asserted: the bag is finalized and readable by ``rosbags`` and by BagReader; per topic
+What is asserted: the nodes come from the launch files (launch/*.launch.xml); the bag is
+finalized and readable by ``rosbags`` and by BagReader; per topic
 it holds exactly the messages published (checked against the publishers' own counters in their
 diagnostics, between any two of their snapshots, and against the supervisor's counts of its own
 messages); the phases advance (free -> approach -> impact, first impact at ~2.44 s of task
-time); lockstep runs are deterministic and equal the headless loop. Each test has its own ROS
-domain (conftest ``ros_domain_id``) on localhost; timing only in liveness timeouts.
+time); lockstep runs are deterministic and equal the headless loop; the markers node's
+``robot_description`` is the URDF of the configuration and every recorded ``arm_markers`` array
+draws the arm at the forward kinematics of the recorded joint angles of its stamp (links, tip),
+the recorded p_d, p_nc and contact force of theirs, and the configured planes. Each test has its
+own ROS domain (conftest ``ros_domain_id``) on localhost; timing only in liveness timeouts.
 """
 
 from __future__ import annotations
@@ -24,10 +28,16 @@ from typing import Any
 import numpy as np
 
 from flexjoint_bag import BagReader
+from flexjoint_common.arm_markers import FORCE_SCALE, VIEW_TOPIC_TYPES
+from flexjoint_common.constraints import HalfPlaneSet
+from flexjoint_common.model import build_model
 from flexjoint_common.overrides import apply_overrides
+from flexjoint_common.urdf import arm_urdf
+from flexjoint_control.config import load_control_config
 from flexjoint_control.headless.recording import TOPIC_TYPES
 from flexjoint_control.headless.runner import build_loop, load_run_config, simulate
 from flexjoint_tools.bringup import BringupResult, bringup
+from flexjoint_tools.snapshot import render_snapshot
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "config" / "paper.yaml"
@@ -75,7 +85,7 @@ def check_bag(res: BringupResult, mode: str) -> dict[str, Any]:
     reader = BagReader(bag)
     assert reader.complete, reader.problem
     counts = {t.lstrip("/"): info.count for t, info in reader.topics.items()}
-    assert set(counts) == {t.lstrip("/") for t in TOPIC_TYPES}
+    assert set(counts) == {t.lstrip("/") for t in {**TOPIC_TYPES, **VIEW_TOPIC_TYPES}}
     assert counts == summary["recorded"]
 
     # rosbags reads it: every topic, every message deserializes with the Jazzy typestore
@@ -133,7 +143,81 @@ def check_bag(res: BringupResult, mode: str) -> dict[str, Any]:
     assert phases[0]["phase"] == "free" and phases[0]["origin_ns"] == origin
     assert [p["phase"] for p in phases[:3]] == ["free", "approach", "impact"], phases
     assert abs(phases[2]["task_time"] - FIRST_IMPACT) < 0.02, phases
+    check_markers(bag)
     return {"reader": reader, "js": js, "mc": mc, "phases": phases, "counts": counts}
+
+
+def _by_stamp(arrays: dict[str, np.ndarray], field: str) -> dict[int, np.ndarray]:
+    return {int(s): v for s, v in zip(arrays["stamp_ns"], arrays[field], strict=True)}
+
+
+def check_markers(bag: Path, config: Path = PAPER) -> int:
+    """robot_description and every arm_markers array of the bag against the configuration and
+    the recorded states (decoded by rosbags); returns the number of arrays."""
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    cfg = load_control_config(config)
+    arm, planes = cfg.arm, HalfPlaneSet.from_params(cfg.constraints)
+    model = build_model(arm)
+    reader = BagReader(bag)
+    q_of = _by_stamp(reader.arrays("joint_states"), "position")
+    p_d_of = _by_stamp(reader.arrays("ee_reference"), "point")
+    p_nc_of = _by_stamp(reader.arrays("ee_nominal"), "point")
+    wrench = reader.arrays("contact_wrench")
+    force_of = _by_stamp(wrench, "force")
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    arrays, urdf = [], []
+    with Reader(bag) as rb:
+        for conn, _, raw in rb.messages():
+            if conn.topic == "/arm_markers":
+                arrays.append(typestore.deserialize_cdr(raw, conn.msgtype).markers)
+            elif conn.topic == "/robot_description":
+                urdf.append(typestore.deserialize_cdr(raw, conn.msgtype).data)
+    assert urdf == [arm_urdf(arm)]
+    assert arrays, "no arm_markers recorded"
+
+    def stamp(m: Any) -> int:
+        return m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+
+    def xyz(p: Any) -> np.ndarray:
+        return np.array([p.x, p.y, p.z])
+
+    last = max(q_of)
+    checked = 0
+    for markers in arrays:
+        by = {(m.ns, m.id): m for m in markers}
+        assert {m.header.frame_id for m in markers} == {"world"}
+        if max(stamp(m) for m in markers) > last:  # drawn from samples after the recording's end
+            assert stamp(by["links", 0]) > last - 100_000_000
+            continue
+        checked += 1
+        links = by["links", 0]
+        q = q_of[stamp(links)]
+        tip = np.array([*model.tip(q), 0.0])
+        elbow = np.array([arm.link_lengths[0] * np.cos(q[0]),
+                          arm.link_lengths[0] * np.sin(q[0]), 0.0])  # fmt: skip
+        pts = np.array([xyz(p) for p in links.points])
+        np.testing.assert_allclose(pts, [[0, 0, 0], elbow, tip], atol=1e-12)
+        np.testing.assert_allclose(xyz(by["tip", 0].pose.position), tip, atol=1e-12)
+        for ns, values in (("desired_tip", p_d_of), ("nominal_tip", p_nc_of)):
+            m = by[ns, 0]
+            assert np.array_equal(xyz(m.pose.position), values[stamp(m)]), ns
+        arrow = by["contact_force", 0]
+        start, end = (xyz(p) for p in arrow.points)
+        np.testing.assert_allclose(start, tip, atol=1e-12)
+        f = force_of[stamp(arrow)]
+        np.testing.assert_allclose(end - start, FORCE_SCALE * np.array([f[0], f[1], 0.0]),
+                                   atol=1e-12)  # fmt: skip
+        for i in range(planes.m):
+            plane = by["constraints", i]
+            c = xyz(plane.pose.position)
+            assert abs(planes.normals[i] @ c[:2] + planes.offsets[i]) < 1e-12  # on the line
+            o = plane.pose.orientation  # the box's x axis (thin side) is the normal
+            x_axis = [1 - 2 * (o.y**2 + o.z**2), 2 * (o.x * o.y + o.w * o.z)]
+            np.testing.assert_allclose(x_axis, planes.normals[i], atol=1e-12)
+    assert checked >= len(arrays) - 10, (checked, len(arrays))
+    return checked
 
 
 def _values(reader: BagReader) -> dict[str, np.ndarray]:
@@ -162,6 +246,14 @@ def test_lockstep_bringup_is_deterministic_and_equals_the_headless_loop(tmp_path
         assert np.array_equal(np.unique(st), np.arange(n) * H_NS)
         assert set(st[: len(st) - n + 1].tolist()) == {0}  # re-publications of sample 0 only
         assert np.array_equal(c["mc"]["stamp_ns"], np.arange(n) * H_NS)  # one per sample
+    # flexjoint snapshot draws an instant of the recorded markers (the links' blue is there)
+    import matplotlib.image
+
+    png, stamp = render_snapshot(runs[0].bag, tmp_path / "snapshot.png", at=2.5)
+    assert stamp in set(checked[0]["js"]["stamp_ns"].tolist())
+    assert abs(stamp - runs[0].summary["origin_ns"] - 2.5e9) < 0.1e9
+    pixels = matplotlib.image.imread(png)[..., :3]
+    assert np.any(np.all(np.abs(pixels - [0.2, 0.4, 0.8]) < 0.02, axis=-1))
     a, b = (_values(c["reader"]) for c in checked)
     for key in a:  # two runs: identical values
         assert np.array_equal(a[key], b[key]), key
@@ -233,7 +325,7 @@ def test_bringup_with_an_external_arm(tmp_path, ros_domain_id):
         res = bringup(cfg, duration=1.0, bag=tmp_path / "ext", mode="lockstep", arm="external",
                       timeout=120.0)  # fmt: skip
         assert res.status == 0, (res.message, _logs(res))
-        assert set(res.nodes) == {"supervisor", "controller"}
+        assert set(res.nodes) == {"supervisor", "controller", "markers"}
         assert sim.poll() is None  # the external arm is not stopped
     finally:
         sim.send_signal(signal.SIGINT)
@@ -282,7 +374,9 @@ def test_supervisor_finalizes_the_bag_on_sigterm(tmp_path, ros_domain_id):
         out, _ = proc.communicate(timeout=30)
     assert proc.returncode == 0 and "Traceback" not in out, out
     reader = BagReader(tmp_path / "bag")
-    assert reader.complete and set(reader.topics) == {"/" + t.lstrip("/") for t in TOPIC_TYPES}
+    assert reader.complete and set(reader.topics) == {
+        "/" + t.lstrip("/") for t in {**TOPIC_TYPES, **VIEW_TOPIC_TYPES}
+    }
     summary = json.loads((tmp_path / "bag" / "supervisor.json").read_text())
     assert summary["origin_ns"] is None and summary["recorded"]["joint_states"] == 0
 

@@ -46,6 +46,9 @@ REQUIRED_EXEC_DEPENDS = {
     "std_srvs",
     "rosgraph_msgs",
     "diagnostic_msgs",
+    "visualization_msgs",  # the markers node
+    "ros2launch",  # launch/*.launch.xml
+    "python3-numba",  # the compiled kernels
 }
 # variables an outer ROS/colcon environment could leak into the build or the installed scripts
 _LEAKY_VARS = ("PYTHONPATH", "AMENT_PREFIX_PATH", "COLCON_PREFIX_PATH", "CMAKE_PREFIX_PATH")
@@ -226,6 +229,34 @@ def test_install_layout(workspace: Workspace) -> None:
     assert shipped.read_bytes() == (workspace.source / "config" / "paper.yaml").read_bytes()
     for name in sorted(p.name for p in (workspace.source / "config").glob("*.yaml")):
         assert (share / PACKAGE / "config" / name).is_file(), f"config/{name} not installed"
+
+
+def test_launch_files_are_installed_and_resolve_in_the_install(workspace: Workspace) -> None:
+    """``ros2 launch flexjoint paper.launch.xml`` looks in share/flexjoint/launch; there,
+    ``$(find-pkg-share flexjoint)`` is the install's share directory (the ament index), for the
+    parameter file and the included control.launch.xml."""
+    launch_src = sorted(p.name for p in (workspace.source / "launch").glob("*.launch.xml"))
+    assert launch_src == ["control.launch.xml", "paper.launch.xml"]
+    share = workspace.prefix / "share" / PACKAGE
+    for name in launch_src:
+        installed = share / "launch" / name
+        assert installed.read_bytes() == (workspace.source / "launch" / name).read_bytes()
+    probe = (
+        "import json\n"
+        "from ament_index_python.packages import get_package_share_directory as share\n"
+        "from flexjoint_tools.launch_xml import load_launch\n"
+        f"nodes = load_launch(share({PACKAGE!r}) + '/launch/paper.launch.xml')\n"
+        "print(json.dumps([[n.executable, n.params[0].file, n.source] for n in nodes]))"
+    )
+    proc = subprocess.run([sys.executable, "-c", probe], cwd=workspace.install,
+                          env=workspace.env, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    nodes = json.loads(proc.stdout)
+    assert [n[0] for n in nodes] == ["simulator", "supervisor", "controller", "markers"]
+    assert {n[1] for n in nodes} == {str(share / "config" / "paper.yaml")}
+    assert nodes[1][2].startswith(str(share / "launch" / "control.launch.xml"))
+    # every executable a launch file names is a console script of the install
+    assert {n[0] for n in nodes} <= set(workspace.declared_scripts)
 
 
 def test_every_package_file_is_installed(workspace: Workspace) -> None:

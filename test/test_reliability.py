@@ -45,6 +45,7 @@ import pytest
 import yaml
 
 from flexjoint_bag import DEFAULT_CHUNK_DURATION_NS, BagReader, repair
+from flexjoint_common.arm_markers import VIEW_TOPIC_TYPES
 from flexjoint_control.headless.recording import TOPIC_TYPES
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -55,7 +56,7 @@ MODULES = {
     "simulator": "flexjoint_sim.nodes.simulator",
     "controller": "flexjoint_control.nodes.controller",
 }
-TOPICS = {"/" + t.lstrip("/") for t in TOPIC_TYPES}
+TOPICS = {"/" + t.lstrip("/") for t in {**TOPIC_TYPES, **VIEW_TOPIC_TYPES}}  # the recorder's
 
 
 # -- processes -----------------------------------------------------------------------------------

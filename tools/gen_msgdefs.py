@@ -29,6 +29,7 @@ PACKAGES = (
     "sensor_msgs",
     "rosgraph_msgs",
     "diagnostic_msgs",
+    "visualization_msgs",
 )
 WRAP = 72  # characters of .msg text per Python string literal (keeps lines under 100)
 

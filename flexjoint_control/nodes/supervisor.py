@@ -42,7 +42,9 @@ Configuration
     writer and the recorder were matching) and logged as errors.
 
 Recording
-    Every contract topic (:data:`flexjoint_common.contract.TOPIC_TYPES`) through raw
+    Every contract topic (:data:`flexjoint_common.contract.TOPIC_TYPES`) and the view's
+    (:data:`flexjoint_common.arm_markers.VIEW_TOPIC_TYPES`: ``robot_description``
+    transient-local, ``arm_markers``) through raw
     subscriptions (the CDR bytes are written as received), reliable (or best effort with
     ``qos_reliability``), keep-last ``recorder_depth``, ``task_phase`` transient-local, into a
     :class:`~flexjoint_bag.BagWriter` (chunked, crash safe; closed on the end of the run,
@@ -100,9 +102,11 @@ from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
+from visualization_msgs.msg import MarkerArray
 
 import flexjoint_bag as bagmod
 from flexjoint_common import contract
+from flexjoint_common.arm_markers import ROBOT_DESCRIPTION, VIEW_TOPIC_TYPES
 from flexjoint_common.constraints import HalfPlaneSet
 from flexjoint_common.model import build_model
 from flexjoint_common.ros.events import EventPoller, sub_events
@@ -152,7 +156,10 @@ _MSG_TYPES: dict[str, type] = {
     "std_msgs/msg/Float64": Float64,
     "geometry_msgs/msg/PointStamped": PointStamped,
     "std_msgs/msg/String": String,
+    "visualization_msgs/msg/MarkerArray": MarkerArray,
 }
+_RECORDED = {**contract.TOPIC_TYPES, **VIEW_TOPIC_TYPES}
+_LATCHED = (contract.TASK_PHASE, ROBOT_DESCRIPTION)  # transient local, keep-last 1
 _STAMPED = frozenset(
     {
         "sensor_msgs/msg/JointState",
@@ -239,10 +246,10 @@ class SupervisorNode(Node):
             raise ConfigError("bag", str(exc)) from None
         self.bag_path = self.writer.path
         reliability = s[contract.QOS_RELIABILITY_PARAM]
-        for topic, type_name in contract.TOPIC_TYPES.items():
-            self.writer.create_topic(
-                topic, type_name, qos=bagmod.contract_qos(topic, reliability)
-            )
+        for topic, type_name in _RECORDED.items():
+            qos = bagmod.contract_qos(contract.TASK_PHASE if topic in _LATCHED else topic,
+                                      reliability)  # fmt: skip
+            self.writer.create_topic(topic, type_name, qos=qos)
 
         self._assembler = SampleAssembler()
         self._machine: PhaseMachine | None = None
@@ -253,11 +260,11 @@ class SupervisorNode(Node):
         self._end_stamp: int | None = None
         self._drain_deadline = 0
         self._finished = False
-        self.recorded = dict.fromkeys(contract.TOPIC_TYPES, 0)
-        self.skipped_after_end = dict.fromkeys(contract.TOPIC_TYPES, 0)
+        self.recorded = dict.fromkeys(_RECORDED, 0)
+        self.skipped_after_end = dict.fromkeys(_RECORDED, 0)
         # the middleware's message-lost events, and those before the task started
-        self.lost = dict.fromkeys(contract.TOPIC_TYPES, 0)
-        self.lost_before_origin = dict.fromkeys(contract.TOPIC_TYPES, 0)
+        self.lost = dict.fromkeys(_RECORDED, 0)
+        self.lost_before_origin = dict.fromkeys(_RECORDED, 0)
         self.published = dict.fromkeys(_OWN, 0)
         self.counters = dict.fromkeys(
             ("samples", "samples_processed", "malformed", "bad_samples", "core_errors",
@@ -280,8 +287,8 @@ class SupervisorNode(Node):
         self._diag_msg = DiagnosticsMessage(name=NODE_NAME, hardware_id="flexjoint_control")
         depth = s["recorder_depth"]
         self._subs: dict[str, Any] = {}
-        for topic, type_name in contract.TOPIC_TYPES.items():
-            if topic == contract.TASK_PHASE:
+        for topic, type_name in _RECORDED.items():
+            if topic in _LATCHED:
                 rqos = task_phase_qos()
                 rqos.depth = depth
             else:
@@ -300,7 +307,7 @@ class SupervisorNode(Node):
         self._next_diag = 0
         duration = f"{s['duration']:g} s" if self.duration_ns else "unlimited"
         self.get_logger().info(
-            f"ready: recording {len(contract.TOPIC_TYPES)} topics to {self.bag_path} "
+            f"ready: recording {len(_RECORDED)} topics to {self.bag_path} "
             f"(log time: {clock}); "
             f"duration {duration}"
         )

@@ -68,6 +68,7 @@ from typing import Any
 
 from flexjoint_bag import BagError, BagMessage, BagReader
 from flexjoint_common import contract, msgdefs
+from flexjoint_common.arm_markers import VIEW_TOPIC_TYPES
 from flexjoint_common.ros.env import TOOL_DEFAULTS, apply_defaults
 
 __all__ = [
@@ -147,8 +148,9 @@ def make_plan(
 ) -> ReplayPlan:
     """Check the request against the bag and the contract; ReplayError says what is wrong.
 
-    ``topics`` default to every topic of the bag; each must be a contract topic recorded with
-    the contract's type and the installed type hash.
+    ``topics`` default to every topic of the bag but the view's (``arm_markers``,
+    ``robot_description``); each must be a contract topic recorded with the contract's type
+    and the installed type hash.
     """
     if not (isinstance(rate, (int, float)) and math.isfinite(rate) and rate > 0):
         raise ReplayError(f"--rate: must be a finite number > 0, got {rate!r}")
@@ -158,8 +160,8 @@ def make_plan(
         raise ReplayError(f"--duration: must be > 0 [s], got {duration!r}")
     where = f"bag {reader.directory}"
     available = ", ".join(reader.topics) or "none"
-    if topics is None:
-        wanted = list(reader.topics)
+    if topics is None:  # the view's topics (a bring-up's markers, URDF) are not replayed
+        wanted = [t for t in reader.topics if t.lstrip("/") not in VIEW_TOPIC_TYPES]
         if not wanted:
             raise ReplayError(f"{where} holds no topic")
     else:
