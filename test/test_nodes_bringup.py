@@ -185,6 +185,7 @@ def check_markers(bag: Path, config: Path = PAPER) -> int:
 
     last = max(q_of)
     checked = 0
+    complete = dict.fromkeys(("desired_tip", "nominal_tip", "contact_force"), 0)
     for markers in arrays:
         by = {(m.ns, m.id): m for m in markers}
         assert {m.header.frame_id for m in markers} == {"world"}
@@ -201,14 +202,18 @@ def check_markers(bag: Path, config: Path = PAPER) -> int:
         np.testing.assert_allclose(pts, [[0, 0, 0], elbow, tip], atol=1e-12)
         np.testing.assert_allclose(xyz(by["tip", 0].pose.position), tip, atol=1e-12)
         for ns, values in (("desired_tip", p_d_of), ("nominal_tip", p_nc_of)):
-            m = by[ns, 0]
-            assert np.array_equal(xyz(m.pose.position), values[stamp(m)]), ns
-        arrow = by["contact_force", 0]
-        start, end = (xyz(p) for p in arrow.points)
-        np.testing.assert_allclose(start, tip, atol=1e-12)
-        f = force_of[stamp(arrow)]
-        np.testing.assert_allclose(end - start, FORCE_SCALE * np.array([f[0], f[1], 0.0]),
-                                   atol=1e-12)  # fmt: skip
+            m = by.get((ns, 0))  # none before the markers node got its first ee_reference
+            if m is not None:
+                assert np.array_equal(xyz(m.pose.position), values[stamp(m)]), ns
+                complete[ns] += 1
+        arrow = by.get(("contact_force", 0))
+        if arrow is not None:
+            start, end = (xyz(p) for p in arrow.points)
+            np.testing.assert_allclose(start, tip, atol=1e-12)
+            f = force_of[stamp(arrow)]
+            np.testing.assert_allclose(end - start, FORCE_SCALE * np.array([f[0], f[1], 0.0]),
+                                       atol=1e-12)  # fmt: skip
+            complete["contact_force"] += 1
         for i in range(planes.m):
             plane = by["constraints", i]
             c = xyz(plane.pose.position)
@@ -217,6 +222,8 @@ def check_markers(bag: Path, config: Path = PAPER) -> int:
             x_axis = [1 - 2 * (o.y**2 + o.z**2), 2 * (o.x * o.y + o.w * o.z)]
             np.testing.assert_allclose(x_axis, planes.normals[i], atol=1e-12)
     assert checked >= len(arrays) - 10, (checked, len(arrays))
+    # the supervisor publishes ee_reference from the origin on: all but the first arrays have it
+    assert min(complete.values()) >= checked - 10, (complete, checked)
     return checked
 
 
