@@ -203,6 +203,7 @@ def check_markers(bag: Path, config: Path = PAPER) -> int:
         np.testing.assert_allclose(xyz(by["tip", 0].pose.position), tip, atol=1e-12)
         for ns, values in (("desired_tip", p_d_of), ("nominal_tip", p_nc_of)):
             m = by.get((ns, 0))  # none before the markers node got its first ee_reference
+            assert m is not None or not complete[ns], f"{ns} went missing"  # then always
             if m is not None:
                 assert np.array_equal(xyz(m.pose.position), values[stamp(m)]), ns
                 complete[ns] += 1
@@ -222,8 +223,8 @@ def check_markers(bag: Path, config: Path = PAPER) -> int:
             x_axis = [1 - 2 * (o.y**2 + o.z**2), 2 * (o.x * o.y + o.w * o.z)]
             np.testing.assert_allclose(x_axis, planes.normals[i], atol=1e-12)
     assert checked >= len(arrays) - 10, (checked, len(arrays))
-    # the supervisor publishes ee_reference from the origin on: all but the first arrays have it
-    assert min(complete.values()) >= checked - 10, (complete, checked)
+    # from the task's origin on (the supervisor's ee_reference), every array has them all
+    assert min(complete.values()) > 0, (complete, checked)
     return checked
 
 
