@@ -282,7 +282,8 @@ COMMANDS: dict[str, Command] = {
                lambda p: importlib.import_module("flexjoint_tools.nodes.replay")
                .add_arguments(p),
                lambda a: importlib.import_module("flexjoint_tools.nodes.replay").run(a)),
-    "bringup": ("the nodes over DDS: supervisor (recorder), simulator, controller (ROS 2)",
+    "bringup": ("the nodes of launch/paper.launch.xml over DDS: supervisor (recorder), simulator, "
+                "controller, markers (ROS 2)",
                 lambda p: importlib.import_module("flexjoint_tools.bringup").add_arguments(p),
                 lambda a: importlib.import_module("flexjoint_tools.bringup").run(a)),
     "view": ("serve a bag to the Foxglove app over its WebSocket protocol (foxglove-sdk)",
