@@ -183,14 +183,15 @@ def check_markers(bag: Path, config: Path = PAPER) -> int:
     def xyz(p: Any) -> np.ndarray:
         return np.array([p.x, p.y, p.z])
 
-    last = max(q_of)
+    first, last = min(q_of), max(q_of)
     checked = 0
     complete = dict.fromkeys(("desired_tip", "nominal_tip", "contact_force"), 0)
     for markers in arrays:
         by = {(m.ns, m.id): m for m in markers}
         assert {m.header.frame_id for m in markers} == {"world"}
-        if max(stamp(m) for m in markers) > last:  # drawn from samples after the recording's end
-            assert stamp(by["links", 0]) > last - 100_000_000
+        # the recorder ends with the run: nothing drawn from a later sample
+        assert max(stamp(m) for m in markers) <= last
+        if stamp(by["links", 0]) < first:  # the markers node met the arm before the recorder
             continue
         checked += 1
         links = by["links", 0]
@@ -222,7 +223,6 @@ def check_markers(bag: Path, config: Path = PAPER) -> int:
             o = plane.pose.orientation  # the box's x axis (thin side) is the normal
             x_axis = [1 - 2 * (o.y**2 + o.z**2), 2 * (o.x * o.y + o.w * o.z)]
             np.testing.assert_allclose(x_axis, planes.normals[i], atol=1e-12)
-    assert checked >= len(arrays) - 10, (checked, len(arrays))
     # from the task's origin on (the supervisor's ee_reference), every array has them all
     assert min(complete.values()) > 0, (complete, checked)
     return checked

@@ -44,7 +44,7 @@ Configuration
 Recording
     Every contract topic (:data:`flexjoint_common.contract.TOPIC_TYPES`) and the view's
     (:data:`flexjoint_common.arm_markers.VIEW_TOPIC_TYPES`: ``robot_description``
-    transient-local, ``arm_markers``) through raw
+    transient-local, ``arm_markers``, whose stamp is its first marker's) through raw
     subscriptions (the CDR bytes are written as received), reliable (or best effort with
     ``qos_reliability``), keep-last ``recorder_depth``, ``task_phase`` transient-local, into a
     :class:`~flexjoint_bag.BagWriter` (chunked, crash safe; closed on the end of the run,
@@ -106,7 +106,7 @@ from visualization_msgs.msg import MarkerArray
 
 import flexjoint_bag as bagmod
 from flexjoint_common import contract
-from flexjoint_common.arm_markers import ROBOT_DESCRIPTION, VIEW_TOPIC_TYPES
+from flexjoint_common.arm_markers import ARM_MARKERS, ROBOT_DESCRIPTION, VIEW_TOPIC_TYPES
 from flexjoint_common.constraints import HalfPlaneSet
 from flexjoint_common.model import build_model
 from flexjoint_common.ros.events import EventPoller, sub_events
@@ -159,6 +159,7 @@ _MSG_TYPES: dict[str, type] = {
     "visualization_msgs/msg/MarkerArray": MarkerArray,
 }
 _RECORDED = {**contract.TOPIC_TYPES, **VIEW_TOPIC_TYPES}
+_MARKER_ARRAY = VIEW_TOPIC_TYPES[ARM_MARKERS]
 _LATCHED = (contract.TASK_PHASE, ROBOT_DESCRIPTION)  # transient local, keep-last 1
 _STAMPED = frozenset(
     {
@@ -324,6 +325,7 @@ class SupervisorNode(Node):
         write = self.writer.write
         recorded = self.recorded
         stamped = type_name in _STAMPED
+        markers = type_name == _MARKER_ARRAY  # stamped by its first marker's header
         slot = _STATE_SLOTS.get(topic)
         is_clock = topic == contract.CLOCK
         after = self._after_end
@@ -331,15 +333,15 @@ class SupervisorNode(Node):
 
         def callback(data: bytes) -> None:
             stamp = -1  # header stamp (clock: its time), -1 for types without one
-            if is_clock or stamped:
+            if is_clock or stamped or markers:
                 try:
-                    stamp = stamp_ns_from_cdr(data)
+                    stamp = stamp_ns_from_cdr(data[:4] + data[8:] if markers else data)
                 except ValueError:
                     stamp = -1
                 if is_clock and sim and stamp > self._sim_now:
                     self._sim_now = stamp
             log = self._sim_now if sim else time.time_ns()
-            pub = stamp if stamped and stamp >= 0 else log
+            pub = stamp if (stamped or markers) and stamp >= 0 else log
             if self._end_stamp is not None and after(topic, stamp):
                 self.skipped_after_end[topic] += 1
                 return
