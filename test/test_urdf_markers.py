@@ -171,3 +171,20 @@ def test_visualization_msgs_are_vendored() -> None:
     schema = msgdefs.schema_text(MARKER_ARRAY)
     assert "MSG: visualization_msgs/Marker" in schema
     assert "MSG: sensor_msgs/CompressedImage" in schema
+
+
+@pytest.mark.parametrize(
+    ("args", "key"),
+    [(["-p", "arm.link_lengths:=[0.5, -1.0]"], "arm.link_lengths"), (["-p", "rate:=0.0"], "rate")],
+)
+def test_markers_node_invalid_configuration_exits_2(args, key, ros_domain_id) -> None:
+    import subprocess
+    import sys
+
+    proc = subprocess.run(
+        [sys.executable, "-m", "flexjoint_tools.nodes.markers", "--ros-args", "--params-file",
+         str(PAPER), *args], cwd=ROOT, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert key in proc.stderr and "invalid configuration" in proc.stderr
+    assert "Traceback" not in proc.stderr
