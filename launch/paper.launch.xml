@@ -6,7 +6,8 @@
   <arg name="params_file" default="$(find-pkg-share flexjoint)/config/paper.yaml"
        description="ROS 2 parameter file of every node (arm, constraints, control, task)"/>
   <arg name="mode" default="realtime" description="simulator.mode: realtime or lockstep"/>
-  <arg name="bag" default="" description="bag directory to write (default runs/bringup_TIME)"/>
+  <arg name="bag" default="''"
+       description="bag directory to write ('': runs/bringup_TIME; quoted: a YAML empty string)"/>
   <arg name="duration" default="0.0"
        description="task time to record after the origin [s]; 0: until Ctrl-C"/>
   <arg name="namespace" default="" description="namespace of the arm's topics (none by default)"/>

@@ -35,12 +35,12 @@ def test_paper_launch_file_defaults() -> None:
     by = {n.executable: n for n in nodes}
     assert Param("simulator.mode", "realtime") in by["simulator"].params
     assert by["supervisor"].params[1:] == (
-        Param("simulator.mode", "realtime"), Param("bag", ""), Param("duration", "0.0"),
+        Param("simulator.mode", "realtime"), Param("bag", "''"), Param("duration", "0.0"),
     )  # fmt: skip
     assert by["supervisor"].ros_args()[-6:] == [
         "-p", "simulator.mode:=realtime", "-p", "bag:=''", "-p", "duration:=0.0",
     ]  # fmt: skip
-    assert by["supervisor"].source == f"{CONTROL}:14"  # from the included file
+    assert by["supervisor"].source == f"{CONTROL}:15"  # from the included file
 
 
 def test_launch_arguments_reach_every_node_through_the_include(tmp_path: Path) -> None:
