@@ -29,9 +29,12 @@ class _Writer:
         if pad:
             self.buf += bytes(pad)
 
-    def pack(self, fmt: str, size: int, *values: object) -> None:
+    def pack(self, fmt: str, size: int, *values: object) -> int:
+        """Append ``values`` aligned to ``size``; returns where they start."""
         self.align(size)
+        at = len(self.buf)
         self.buf += struct.pack("<" + fmt, *values)
+        return at
 
     def string(self, text: str) -> None:
         data = text.encode()
@@ -39,20 +42,26 @@ class _Writer:
         self.buf += data + b"\0"
 
 
-def _marker(w: _Writer, m: Marker) -> None:
-    sec, nsec = split_stamp(m.stamp_ns)
-    w.pack("iI", 4, sec, nsec)  # header.stamp
+_STAMP, _ID_TYPE, _POSE_SCALE, _COLOR = (struct.Struct(f) for f in ("<iI", "<ii", "<10d", "<4f"))
+_CACHE_LIMIT = 64  # layouts kept (one per set of markers: names, point counts)
+
+
+def _marker(w: _Writer, m: Marker) -> tuple[int, int, int, int, int]:
+    """Append ``m`` with zeros where its values go; returns their offsets (stamp, id and type,
+    pose and scale, color, points)."""
+    at_stamp = w.pack("iI", 4, 0, 0)  # header.stamp
     w.string(m.frame_id)
     w.string(m.ns)
-    w.pack("iii", 4, m.id, m.type, 0)  # id, type, action ADD
-    w.pack("7d", 8, *m.position, *m.orientation)  # pose
-    w.pack("3d", 8, *m.scale)
-    w.pack("4f", 4, *m.color)
+    at_id = w.pack("iii", 4, 0, 0, 0)  # id, type, action ADD
+    at_pose = w.pack("10d", 8, *([0.0] * 10))  # pose (position, orientation), then scale
+    at_color = w.pack("4f", 4, 0.0, 0.0, 0.0, 0.0)
     w.pack("iI?", 4, 0, 0, False)  # lifetime, frame_locked
     w.pack("I", 4, len(m.points))
+    at_points = len(w.buf)
     if m.points:
         w.align(8)
-        w.buf += struct.pack(f"<{3 * len(m.points)}d", *(c for p in m.points for c in p))
+        at_points = len(w.buf)
+        w.buf += bytes(24 * len(m.points))
     w.pack("I", 4, 0)  # colors
     w.string("")  # texture_resource
     w.pack("iI", 4, 0, 0)  # texture.header.stamp
@@ -65,12 +74,37 @@ def _marker(w: _Writer, m: Marker) -> None:
     w.string("")  # mesh_file.filename
     w.pack("I", 4, 0)  # mesh_file.data
     w.pack("?", 1, False)  # mesh_use_embedded_materials
+    return at_stamp, at_id, at_pose, at_color, at_points
+
+
+_LAYOUTS: dict[tuple, tuple[bytes, list[tuple[int, int, int, int, int]]]] = {}
+
+
+def _layout(markers: Sequence[Marker]) -> tuple[bytes, list[tuple[int, int, int, int, int]]]:
+    """The message with every value zero and where each marker's values go (cached by the
+    markers' frames, names and point counts: all that moves the offsets)."""
+    key = tuple((m.frame_id, m.ns, len(m.points)) for m in markers)
+    layout = _LAYOUTS.get(key)
+    if layout is None:
+        w = _Writer()
+        w.pack("I", 4, len(markers))
+        offsets = [_marker(w, m) for m in markers]
+        if len(_LAYOUTS) >= _CACHE_LIMIT:
+            _LAYOUTS.clear()
+        layout = _LAYOUTS[key] = (bytes(w.buf), offsets)
+    return layout
 
 
 def encode_marker_array(markers: Sequence[Marker]) -> bytes:
     """The serialized MarkerArray of ``markers``, in order."""
-    w = _Writer()
-    w.pack("I", 4, len(markers))
-    for m in markers:
-        _marker(w, m)
-    return bytes(w.buf)
+    template, offsets = _layout(markers)
+    buf = bytearray(template)
+    for m, (at_stamp, at_id, at_pose, at_color, at_points) in zip(markers, offsets, strict=True):
+        _STAMP.pack_into(buf, at_stamp, *split_stamp(m.stamp_ns))
+        _ID_TYPE.pack_into(buf, at_id, m.id, m.type)
+        _POSE_SCALE.pack_into(buf, at_pose, *m.position, *m.orientation, *m.scale)
+        _COLOR.pack_into(buf, at_color, *m.color)
+        if m.points:
+            struct.pack_into(f"<{3 * len(m.points)}d", buf, at_points,
+                             *(c for p in m.points for c in p))  # fmt: skip
+    return bytes(buf)
