@@ -12,8 +12,8 @@ at start, and ``arm_markers`` (visualization_msgs/MarkerArray, :func:`flexjoint_
 ``contact_wrench``; nothing while no new ``joint_states`` arrived (an arm waiting or gone).
 
 The four inputs are read at the marker rate, not at the arm's 1 kHz: their subscriptions
-(keep-last 1) belong to a hidden node (``_markers_inputs``, in the same namespace, without the
-command line's remappings) that no executor spins, and each tick takes their newest message.
+(keep-last 1, best effort) belong to a hidden node (``_markers_inputs``, in the same namespace,
+without the command line's remappings) that no executor spins; each tick takes their newest.
 Configuration: the sections of the parameter file as the controller (an invalid one exits with
 status 2); node parameters ``rate`` (Hz), ``force_scale`` (m/N), ``qos_reliability``.
 """
@@ -27,7 +27,7 @@ from typing import Any
 
 from geometry_msgs.msg import PointStamped, WrenchStamped
 from rclpy.node import Node
-from rclpy.qos import QoSProfile
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from visualization_msgs.msg import MarkerArray
@@ -96,7 +96,10 @@ class MarkersNode(Node):
         self._pub = self.create_publisher(MarkerArray, ARM_MARKERS, qos)
         self._pub_urdf = self.create_publisher(String, ROBOT_DESCRIPTION, task_phase_qos())
         self._pub_urdf.publish(encode_string(arm_urdf(cc.arm)))
-        newest = QoSProfile(history=qos.history, depth=1, reliability=qos.reliability,
+        # best effort: only the newest matters, and a reader that falls behind costs the arm's
+        # writers no retransmissions
+        newest = QoSProfile(history=qos.history, depth=1,
+                            reliability=ReliabilityPolicy.BEST_EFFORT,
                             durability=qos.durability)  # fmt: skip
         self._inputs = Node("_markers_inputs", namespace=self.get_namespace(),
                             context=self.context, use_global_arguments=False)  # fmt: skip
