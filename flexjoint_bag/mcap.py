@@ -116,10 +116,33 @@ class _ChunkInfo:
     counts: dict[int, int] = field(default_factory=dict)  # channel -> messages
 
 
-class _McapFile:
-    """Append-only MCAP writer of records; the summary at :meth:`finish`."""
+#: Chunk compressions the writer offers ("" none); the reader also reads lz4.
+COMPRESSIONS = ("", "zstd")
+DEFAULT_ZSTD_LEVEL = 1  # zstd's fast end: ~1/4 of the size for ~1.5 % of one core at 1 MB/s
 
-    def __init__(self, path: Path, header_body: bytes | None = None) -> None:
+
+def _zstd_compressor(level: int) -> Any:
+    try:
+        import zstandard
+    except ImportError:  # pragma: no cover (a dependency of mcap and of this package)
+        raise OSError(errno.ENOSYS, "zstd compression needs the zstandard package") from None
+    return zstandard.ZstdCompressor(level=level, write_content_size=True)
+
+
+class _McapFile:
+    """Append-only MCAP writer of records; the summary at :meth:`finish`. ``compression``
+    ("" or "zstd", :data:`COMPRESSIONS`) compresses each chunk's records (the message indexes
+    keep their offsets into the uncompressed records, as the specification has them)."""
+
+    def __init__(
+        self, path: Path, header_body: bytes | None = None, *, compression: str = "",
+        level: int = DEFAULT_ZSTD_LEVEL,
+    ) -> None:  # fmt: skip
+        if compression not in COMPRESSIONS:
+            raise ValueError(f"chunk compression must be one of {COMPRESSIONS}, got "
+                             f"{compression!r}")  # fmt: skip
+        self.compression = compression
+        self._compressor = _zstd_compressor(level) if compression == "zstd" else None
         self.path = path
         self._fh: BinaryIO | None = open(path, "xb", buffering=0)
         self.offset = 0
@@ -210,6 +233,10 @@ class _McapFile:
         the records."""
         with memoryview(buf) as view, view[CHUNK_OPENING : CHUNK_OPENING + size] as records:
             crc = zlib.crc32(records)
+            packed = self._compressor.compress(records) if self._compressor else None
+        if packed is not None:
+            self._write_packed_chunk(packed, size, crc, start, end, indexes)
+            return
         chunk_length = CHUNK_OPENING + size
         index_offsets, parts, pos = {}, [], self.offset + chunk_length
         counts = {}
@@ -238,6 +265,39 @@ class _McapFile:
         for cid, n in counts.items():
             self.counts[cid] = self.counts.get(cid, 0) + n
         self.start, self.end = min(self.start, start), max(self.end, end)
+
+    def _write_packed_chunk(
+        self, packed: bytes, size: int, crc: int, start: int, end: int,
+        indexes: Mapping[int, bytes | bytearray | memoryview],
+    ) -> None:  # fmt: skip
+        """A compressed chunk (``packed``: its ``size`` bytes of records, compressed) and its
+        message indexes, in one :meth:`write`."""
+        opening = (_CHUNK_HEAD.pack(start, end, size, crc) + _string(self.compression)
+                   + _U64.pack(len(packed)))  # fmt: skip
+        chunk_length = 9 + len(opening) + len(packed)
+        parts: list[Any] = [_RECORD.pack(OP_CHUNK, chunk_length - 9), opening, packed]
+        at = self.offset
+        index_offsets, counts, pos = {}, {}, at + chunk_length
+        for cid, pairs in indexes.items():
+            view = _bytes_view(pairs)
+            n = view.nbytes
+            parts += (_INDEX_HEAD.pack(OP_MESSAGE_INDEX, 6 + n, cid, n), view.tobytes())
+            index_offsets[cid] = pos
+            counts[cid] = n // 16
+            pos += 15 + n
+        self.write(b"".join(parts))
+        self.chunks.append(_ChunkInfo(start, end, at, chunk_length, index_offsets,
+                                      pos - at - chunk_length, self.compression, len(packed),
+                                      size, counts))  # fmt: skip
+        for cid, n in counts.items():
+            self.counts[cid] = self.counts.get(cid, 0) + n
+        self.start, self.end = min(self.start, start), max(self.end, end)
+
+    def copy_definitions(self, other: _McapFile) -> None:
+        """The schema and channel records of ``other`` (a split bag's previous file)."""
+        self.write(b"".join(other.schemas + other.channels))
+        self.schemas += other.schemas
+        self.channels += other.channels
 
     def add_metadata(self, name: str, items: Mapping[str, str]) -> None:
         rec = _record(OP_METADATA, _string(name) + _string_map(items))

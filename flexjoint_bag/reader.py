@@ -16,6 +16,7 @@ import yaml
 from numpy.typing import NDArray
 
 from flexjoint_bag.errors import BagError
+from flexjoint_bag.foreign import ForeignStorage, is_foreign
 from flexjoint_bag.mcap import (
     _FOOTER,
     _FOOTER_SIZE,
@@ -317,8 +318,13 @@ def _iter_records(data: memoryview) -> Iterator[tuple[int, int, memoryview]]:
         pos = end
 
 
-def _bag_files(path: Path) -> tuple[Path, list[Path], dict[str, Any] | None]:
-    """(bag directory, its MCAP files, its parsed metadata.yaml or None)."""
+def _bag_files(
+    path: Path, *, foreign: bool = False
+) -> tuple[Path, list[Path], dict[str, Any] | None]:
+    """(bag directory, its MCAP files, its parsed metadata.yaml or None); with ``foreign``, the
+    files of a bag in another storage (:mod:`.foreign`) too, else BagError for such a bag."""
+    if not path.exists():
+        raise BagError(f"no bag at {path}: no such file or directory")
     if path.is_file():
         directory, files = path.parent, [path]
     elif path.is_dir():
@@ -337,6 +343,12 @@ def _bag_files(path: Path) -> tuple[Path, list[Path], dict[str, Any] | None]:
             if not files:
                 raise BagError(f"{meta_path} is unreadable: {exc}") from None
             meta = None
+    if is_foreign(meta, files):
+        listed = meta.get("relative_file_paths") or []
+        if not foreign:
+            raise BagError(f"bag {directory}: storage {meta.get('storage_identifier')!r}"
+                           f"{_compression(meta)} is not mcap")
+        return directory, [directory / Path(p).name for p in listed], meta
     if not files:
         listed = (meta or {}).get("relative_file_paths") or []
         files = [directory / Path(p).name for p in listed] or sorted(directory.glob("*.mcap"))
@@ -344,10 +356,17 @@ def _bag_files(path: Path) -> tuple[Path, list[Path], dict[str, Any] | None]:
         if missing:
             raise BagError(f"bag {directory}: metadata.yaml lists missing files {missing}")
         if not files:
-            raise BagError(f"bag {directory} holds no .mcap file")
-    if meta is not None and meta.get("storage_identifier", "mcap") != "mcap":
-        raise BagError(f"bag {directory}: storage {meta.get('storage_identifier')!r} is not mcap")
+            if meta is None and any(directory.glob("*.db3")):
+                raise BagError(f"bag {directory} holds a .db3 file but no metadata.yaml (a "
+                               "rosbag2 sqlite3 bag is read through its metadata.yaml)")
+            raise BagError(f"bag {directory} holds no .mcap file"
+                           + ("" if any(directory.iterdir()) else " (the directory is empty)"))
     return directory, files, meta
+
+
+def _compression(meta: Mapping[str, Any]) -> str:
+    mode = str(meta.get("compression_mode") or "").lower()
+    return f" with {meta.get('compression_format')} {mode} compression" if mode else ""
 
 
 def _channel_info(
@@ -435,22 +454,30 @@ class BagReader:
 
     A file without a summary (its writer died) is scanned sequentially and read up to its last
     complete chunk; ``complete`` says which case it is and ``problem`` what was wrong.
-    Messages come in file order, which is the order they were written.
+    Messages come in file order, which is the order they were written. A bag in another
+    storage (sqlite3, rosbag2's file or message compression) is read through ``rosbags``
+    (:mod:`.foreign`) behind the same interface; its publish times are its log times.
     """
 
     def __init__(self, path: str | os.PathLike[str]) -> None:
         self.path = Path(path).absolute()
-        self.directory, self.files, self.metadata = _bag_files(self.path)
+        self.directory, self.files, self.metadata = _bag_files(self.path, foreign=True)
         self._scans: list[tuple[Path, _Scan]] = []
+        self._decoders: dict[Any, Any] = {}
+        self._foreign: ForeignStorage | None = None
+        if is_foreign(self.metadata, self.files):
+            assert self.metadata is not None
+            self._foreign = ForeignStorage(self.directory, self.metadata)
+            self.topics: dict[str, TopicInfo] = dict(self._foreign.topics)
+            return
         for file in self.files:
             with _open_mcap(file) as fh:
                 self._scans.append((file, _scan_mcap(file, fh)))
-        self._decoders: dict[tuple[int, int], Any] = {}
         from_meta = {}
         for entry in (self.metadata or {}).get("topics_with_message_count") or []:
             tm = entry.get("topic_metadata") or {}
             from_meta[tm.get("name", "")] = tm
-        self.topics: dict[str, TopicInfo] = {}
+        self.topics = {}
         for _, scan in self._scans:
             for cid in scan.channels:
                 topic, info = _channel_info(scan, cid, from_meta)
@@ -473,15 +500,26 @@ class BagReader:
     def message_count(self) -> int:
         return sum(info.count for info in self.topics.values())
 
+    def require_complete(self) -> None:
+        """BagError, pointing to ``flexjoint bag-repair``, if a file has no summary (its writer
+        died, or the file was cut): what a command that reads the whole run refuses."""
+        if not self.complete:
+            raise BagError(f"bag {self.directory} is incomplete or torn ({self.problem}); "
+                           f"`flexjoint bag-repair {self.directory}` restores it")  # fmt: skip
+
     @property
     def start_time_ns(self) -> int:
         """Log time of the earliest message (0 for an empty bag)."""
+        if self._foreign is not None:
+            return self._foreign.start_time_ns
         starts = [s.start for _, s in self._scans if s.message_count]
         return min(starts, default=0)
 
     @property
     def end_time_ns(self) -> int:
         """Log time of the latest message (0 for an empty bag)."""
+        if self._foreign is not None:
+            return self._foreign.end_time_ns
         return max((s.end for _, s in self._scans if s.message_count), default=0)
 
     def messages(
@@ -499,6 +537,11 @@ class BagReader:
                     f"bag {self.directory} has no topic {', '.join(sorted(unknown))} "
                     f"(topics: {', '.join(self.topics)})"
                 )
+        if self._foreign is not None:
+            for topic, log, payload in self._foreign.raw(wanted):
+                yield BagMessage(topic, log, log, payload if raw else self._decode_foreign(topic,
+                                                                                          payload))
+            return
         for file, scan in self._scans:
             selected = {cid: ch[1] for cid, ch in scan.channels.items()
                         if wanted is None or ch[1] in wanted}  # fmt: skip
@@ -519,6 +562,9 @@ class BagReader:
             raise BagError(f"bag {self.directory} has no topic {name} (topics: "
                            f"{', '.join(self.topics)})")  # fmt: skip
         logs, pubs, blocks = [], [], []
+        if self._foreign is not None:
+            logs, blocks = self._foreign_block(name)
+            pubs = logs
         for file, scan in self._scans:
             cids = [cid for cid, ch in scan.channels.items() if ch[1] == name]
             if cids:
@@ -567,32 +613,65 @@ class BagReader:
                 except struct.error as exc:
                     raise BagError(f"{file}: record at byte {offset} is corrupt: {exc}") from None
 
+    def _foreign_block(self, topic: str) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """([log times], [(n, size) payloads]) of a foreign bag's topic (:meth:`arrays`)."""
+        assert self._foreign is not None
+        times, payloads = [], []
+        for _, log, payload in self._foreign.raw({topic}):
+            times.append(log)
+            payloads.append(payload)
+        sizes = {len(p) for p in payloads}
+        if len(sizes) > 1:
+            raise BagError(f"topic {topic}: message sizes vary, so they do not share one "
+                           "layout; read them with messages()")  # fmt: skip
+        width = sizes.pop() if sizes else 0
+        block = np.frombuffer(b"".join(payloads), np.uint8).reshape(len(payloads), width)
+        return [np.array(times, np.int64)], [block]
+
+    def _decode_foreign(self, topic: str, payload: bytes) -> Any:
+        assert self._foreign is not None
+        name, schema_encoding, data = self._foreign.schema(topic)
+        where = f"bag {self.directory}"
+        return self._decode_with(("foreign", topic), where, topic, "cdr",
+                                 (0, name, schema_encoding, data), payload)  # fmt: skip
+
     def _decode(self, file: Path, scan: _Scan, cid: int, payload: bytes) -> Any:
-        key = (id(scan), cid)
+        sid, topic, encoding, _ = scan.channels[cid]
+        name, schema_encoding, data = scan.schemas.get(sid, ("", "", b""))
+        return self._decode_with((id(scan), cid), str(file), topic, encoding,
+                                 (sid, name, schema_encoding, data), payload)  # fmt: skip
+
+    def _decode_with(
+        self, key: Any, where: str, topic: str, encoding: str,
+        schema: tuple[int, str, str, bytes], payload: bytes,
+    ) -> Any:  # fmt: skip
         decoder = self._decoders.get(key)
         if decoder is None:
             from mcap.records import Schema
             from mcap_ros2.decoder import DecoderFactory
 
-            sid, topic, encoding, _ = scan.channels[cid]
-            name, schema_encoding, data = scan.schemas.get(sid, ("", "", b""))
-            decoder = DecoderFactory().decoder_for(
-                encoding, Schema(id=sid, name=name, encoding=schema_encoding, data=data)
-            )
+            sid, name, schema_encoding, data = schema
+            try:
+                decoder = DecoderFactory().decoder_for(
+                    encoding, Schema(id=sid, name=name, encoding=schema_encoding, data=data)
+                )
+            except Exception as exc:  # mcap_ros2 raises plain exceptions on a bad definition
+                raise BagError(f"{where}: cannot decode topic {topic}: {exc}") from None
             if decoder is None:
                 raise BagError(
-                    f"{file}: cannot decode topic {topic} (message encoding {encoding!r}, schema "
-                    f"encoding {schema_encoding!r}); read it with raw=True"
+                    f"{where}: cannot decode topic {topic} (message encoding {encoding!r}, "
+                    f"schema encoding {schema_encoding!r}); read it with raw=True"
                 )
             self._decoders[key] = decoder
         try:
             return decoder(payload)
         except Exception as exc:  # mcap_ros2 raises plain exceptions on malformed CDR
-            topic = scan.channels[cid][1]
-            raise BagError(f"{file}: cannot decode a message of {topic}: {exc}") from None
+            raise BagError(f"{where}: cannot decode a message of {topic}: {exc}") from None
 
     def close(self) -> None:
-        """Nothing stays open between calls; kept for symmetry with BagWriter."""
+        """Nothing stays open between calls (but a foreign bag's database)."""
+        if self._foreign is not None:
+            self._foreign.close()
 
     def __enter__(self) -> BagReader:
         return self

@@ -19,7 +19,15 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from flexjoint_bag.errors import BagError
-from flexjoint_bag.mcap import _MAX_TIME, _MSG_HEADER, CHUNK_OPENING, OP_MESSAGE, _McapFile
+from flexjoint_bag.mcap import (
+    _MAX_TIME,
+    _MSG_HEADER,
+    CHUNK_OPENING,
+    COMPRESSIONS,
+    DEFAULT_ZSTD_LEVEL,
+    OP_MESSAGE,
+    _McapFile,
+)
 from flexjoint_bag.metadata import TopicInfo, _bag_metadata, _write_metadata_yaml, _yaml_text
 from flexjoint_bag.qos import QosProfile, contract_qos
 from flexjoint_bag.topics import TOPIC_NAME, absolute_topic
@@ -161,6 +169,19 @@ class BagWriter:
         Replace an existing bag directory (only one that holds nothing but bag files).
     custom_data
         rosbag2 ``custom_data`` (str -> str) stored in metadata.yaml.
+    compression, compression_level
+        Chunk compression, "" (none) or "zstd" (the choice of rosbag2's MCAP presets
+        ``zstd_fast`` / ``zstd_small``), and the zstd level. The records inside a chunk are the
+        same bytes either way.
+    max_bag_size, max_bag_duration_ns
+        Split the recording into ``NAME_0.mcap``, ``NAME_1.mcap``, ... (0: never), as ``ros2 bag
+        record --max-bag-size / --max-bag-duration`` does: a file is closed (its summary
+        written) after the chunk that takes it to ``max_bag_size`` bytes (so it is at most one
+        chunk larger), or once it spans ``max_bag_duration_ns`` of log time (the chunk is cut
+        there: it ends with the first message at or past the limit). Every file is a complete
+        MCAP file with all the schemas and channels; metadata.yaml lists them all. The MCAP
+        indexes that a file's summary needs stay in memory until the file is closed, so
+        splitting bounds them.
 
     Messages are stored in call order; ``close`` writes the MCAP summary and the final
     metadata.yaml and may be called any number of times (also from a signal handler that
@@ -184,7 +205,23 @@ class BagWriter:
         chunk_duration_ns: int = DEFAULT_CHUNK_DURATION_NS,
         overwrite: bool = False,
         custom_data: Mapping[str, str] | None = None,
+        compression: str = "",
+        compression_level: int = DEFAULT_ZSTD_LEVEL,
+        max_bag_size: int = 0,
+        max_bag_duration_ns: int = 0,
     ) -> None:
+        if compression not in COMPRESSIONS:
+            raise BagError(f"compression: must be one of {', '.join(map(repr, COMPRESSIONS))}, "
+                           f"got {compression!r}")  # fmt: skip
+        for what, value in (("compression_level", compression_level),
+                            ("max_bag_size", max_bag_size),
+                            ("max_bag_duration_ns", max_bag_duration_ns)):  # fmt: skip
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise BagError(f"{what}: must be an int, got {value!r}")
+        if not -7 <= compression_level <= 22:
+            raise BagError(f"compression_level: zstd levels are -7..22, got {compression_level}")
+        if max_bag_size < 0 or max_bag_duration_ns < 0:
+            raise BagError("max_bag_size, max_bag_duration_ns: must be >= 0 (0: no split)")
         if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1:
             raise BagError(f"chunk_size: must be an int >= 1 [bytes], got {chunk_size!r}")
         if not isinstance(chunk_duration_ns, int) or chunk_duration_ns < 1:
@@ -198,11 +235,17 @@ class BagWriter:
         if not name:
             raise BagError(f"{path}: not a bag directory name")
         self._prepare_directory(overwrite)
-        self.mcap_path = self.path / f"{name}_0.mcap"
+        self._compression = (compression, compression_level)
+        self._max_size, self._max_duration = max_bag_size, max_bag_duration_ns
+        self.mcap_path = self.path / f"{name}_0.mcap"  # the file being written
         try:
-            self._file = _McapFile(self.mcap_path)
+            self._file = self._new_file(self.mcap_path)
         except OSError as exc:
             raise BagError(f"cannot create {self.mcap_path}: {exc.strerror or exc}") from None
+        self._done_files: list[tuple[str, int, int, int]] = []  # closed: name, count, start, end
+        # the current file ends at log time _deadline (set by its first message when splitting
+        # by duration: _deadline_pending)
+        self._deadline, self._deadline_pending = _MAX_TIME, max_bag_duration_ns > 0
         self._chunk_size = chunk_size
         self._chunk_duration = chunk_duration_ns
         self._custom_data = dict(custom_data) if custom_data else None
@@ -363,12 +406,19 @@ class BagWriter:
         ch.seq = (ch.seq + 1) & 0xFFFFFFFF
         if log_time_ns < self._chunk_start:
             self._chunk_start = log_time_ns
+            if self._deadline_pending:
+                self._start_deadline(log_time_ns)
         if log_time_ns > self._chunk_end:
             self._chunk_end = log_time_ns
         if self._committed >= self._chunk_size or (
             log_time_ns - self._chunk_start >= self._chunk_duration
+            or log_time_ns >= self._deadline
         ):
             self._flush_chunk()
+
+    def _start_deadline(self, first_log_ns: int) -> None:
+        self._deadline = first_log_ns + self._max_duration
+        self._deadline_pending = False
 
     def _drop_uncommitted(self) -> None:
         """Forget a message a signal handler interrupted before its commit (its index entry;
@@ -588,12 +638,14 @@ class BagWriter:
             r, t = divmod(j, n_topics)
             first = r * row_size + rec_starts[t]
             chunk_start = min(self._chunk_start, int(log[r]))
+            if self._deadline_pending:
+                self._start_deadline(chunk_start)
             # the first message after which write() would flush: by size (its end reaches
             # first + the room left in the chunk), by duration (its log time reaches limit)
             reach = first + self._chunk_size - base
             r_size = max(reach - 1, 0) // row_size
             j_size = r_size * n_topics + bisect.bisect_left(rec_ends, reach - r_size * row_size)
-            limit = chunk_start + self._chunk_duration
+            limit = min(chunk_start + self._chunk_duration, self._deadline)
             if limit <= last_log:  # (the rows' log times are non-decreasing)
                 j_time = int(log.searchsorted(np.uint64(limit))) * n_topics
             else:
@@ -660,12 +712,17 @@ class BagWriter:
             )
             for ch, n in counts:  # on disk now
                 ch.count += n
+            split = (self._max_size and self._file.offset >= self._max_size) or (
+                self._chunk_end >= self._deadline
+            )
             if not self._reuse_buf or len(self._buf) > 2 * self._chunk_size + 65536:
                 self._buf = bytearray(CHUNK_OPENING)  # (message by message: grown by appends)
             self._idx = array("Q")
             self._committed = 0
             self._chunk_start, self._chunk_end = _MAX_TIME, 0
-            if time.monotonic() >= self._metadata_due:
+            if split:
+                self._next_file()
+            elif time.monotonic() >= self._metadata_due:
                 self._write_metadata(raw=True)
         except OSError as exc:
             raise self._fail(exc) from None
@@ -674,10 +731,39 @@ class BagWriter:
         if self._close_pending:
             self.close()
 
-    def _write_metadata(self, *, to_disk: bool = True, raw: bool = False) -> None:
+    def _new_file(self, path: Path) -> _McapFile:
+        compression, level = self._compression
+        return _McapFile(path, compression=compression, level=level)
+
+    def _next_file(self) -> None:
+        """Close the current file (summary, as at :meth:`close`) and go on in the next one,
+        which gets every schema and channel first. The next file is created before the current
+        one is finished, so a failure (OSError) leaves the current one open to finalize."""
+        old = self._file
+        k = len(self._done_files) + 1
+        path = self.path / f"{self.path.name}_{k}.mcap"
+        new = self._new_file(path)
+        try:
+            new.copy_definitions(old)
+            self._write_metadata(to_disk=False)
+            old.add_metadata("rosbag2", {"serialized_metadata": _yaml_text(self._metadata)})
+            old.finish()
+        except BaseException:
+            new.close()
+            with contextlib.suppress(OSError):
+                path.unlink()
+            raise
+        self._done_files.append(self._file_entry())
+        self._file, self.mcap_path = new, path
+        self._deadline, self._deadline_pending = _MAX_TIME, self._max_duration > 0
+        self._write_metadata(raw=True)
+
+    def _file_entry(self) -> tuple[str, int, int, int]:
         f = self._file
-        n = sum(f.counts.values())
-        files = [(self.mcap_path.name, n, f.start, f.end)]
+        return (self.mcap_path.name, sum(f.counts.values()), f.start, f.end)
+
+    def _write_metadata(self, *, to_disk: bool = True, raw: bool = False) -> None:
+        files = [*self._done_files, self._file_entry()]
         topics = [
             (ch.topic, TopicInfo(ch.info.type, ch.count, ch.info.qos, ch.info.type_hash))
             for ch in self._channels
@@ -792,8 +878,13 @@ class BagWriter:
 
     @property
     def end_time_ns(self) -> int:
-        """The latest log time in the chunks written to the file (0 if none)."""
-        return self._file.end
+        """The latest log time in the chunks written to the files (0 if none)."""
+        return max([self._file.end] + [f[3] for f in self._done_files])
+
+    @property
+    def files(self) -> list[Path]:
+        """The bag's MCAP files so far (``NAME_0.mcap``, ... : more than one when split)."""
+        return [self.path / f[0] for f in self._done_files] + [self.mcap_path]
 
     # -- errors --
 

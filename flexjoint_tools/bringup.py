@@ -83,6 +83,8 @@ RECORDER_PRIORITY_OFFSET = 10
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from flexjoint_tools.bag_options import add_bag_arguments
+
     p.add_argument("--config", type=Path, default=None,
                    help="ROS 2 parameter file for every node (default: config/paper.yaml)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -115,6 +117,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.formatter_class = argparse.RawDescriptionHelpFormatter
     p.epilog = "exit status:\n" + "\n".join(
         f"  {code:3d}  {text}" for code, text in EXIT_CODES.items())
+    add_bag_arguments(p)
 
 
 @dataclass
@@ -485,6 +488,8 @@ def print_summary(res: BringupResult, out: TextIO = sys.stdout) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """The ``flexjoint bringup`` subcommand."""
+    from flexjoint_tools.bag_options import supervisor_params
+
     config = args.config
     if args.set:
         from flexjoint_common.overrides import apply_overrides
@@ -501,6 +506,7 @@ def run(args: argparse.Namespace) -> int:
         arm=args.arm, domain_id=args.domain_id, discovery_range=args.discovery_range,
         timeout=args.timeout, priority=args.priority, start_timeout=args.start_timeout,
         out=sys.stdout,
+        extra_params={"supervisor": supervisor_params(args)},
     )  # fmt: skip
     print_summary(res)
     if res.status == EXIT_CONFIG:

@@ -56,6 +56,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         return 130
+    except Exception as exc:
+        # a bag that cannot be read (flexjoint_bag's BagError, checked without importing the
+        # bag package: most commands never load it): one line, exit 2
+        errors = sys.modules.get("flexjoint_bag.errors")
+        if errors is None or not isinstance(exc, errors.BagError):
+            raise
+        print(f"flexjoint {args.command}: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2
     except BrokenPipeError:  # output piped into e.g. `head`: not an error of the run
         sys.stderr.close()
         return 0

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from flexjoint_common.config import default_config_path
 from flexjoint_common.schema import ConfigError
+from flexjoint_tools.bag_options import add_bag_arguments, writer_options
 
 __all__ = ["COMMANDS"]
 
@@ -45,6 +46,7 @@ def _run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bag", type=Path, default=None,
                    help="bag directory to write (default runs/run_<time>)")
     p.add_argument("--no-bag", action="store_true", help="do not record a bag")
+    add_bag_arguments(p)
     p.add_argument("--controller", choices=("flexible", "rigid"), default=None,
                    help="control law (default: control.law of the configuration)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -78,7 +80,7 @@ def _run(args: argparse.Namespace) -> int:
     if not args.no_bag:
         bag = args.bag if args.bag is not None else _default_bag("run")
         try:
-            sink = BagSink.open(bag, cfg)
+            sink = BagSink.open(bag, cfg, **writer_options(args))
         except BagError as exc:  # existing or unwritable destination: a message, no traceback
             raise ConfigError("--bag", str(exc)) from None
     try:
@@ -171,6 +173,13 @@ def _report_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("bag", type=Path, help="a run's bag directory")
     p.add_argument("--out", type=Path, default=None, help="output directory (default BAG/report)")
     _config_arg(p)
+    p.add_argument("--animate", action="store_true",
+                   help="also write OUT/animation.mp4 (GIF without ffmpeg) of the arm, the "
+                   "constraints, the desired path and the contact forces")
+    p.add_argument("--speed", type=float, default=1.0, metavar="S",
+                   help="animation: run time per video time (1: real time)")
+    p.add_argument("--fps", type=float, default=30.0, metavar="F",
+                   help="animation: frames per second (30)")
 
 
 def _report(args: argparse.Namespace) -> int:
@@ -183,6 +192,11 @@ def _report(args: argparse.Namespace) -> int:
     print(f"summary: {summary}")
     for f in figs:
         print(f"figure:  {f}")
+    if args.animate:
+        from flexjoint_tools.animate import animate_bag
+
+        print(animate_bag(args.bag, out / "animation.mp4", args.config, speed=args.speed,
+                          fps=args.fps))  # fmt: skip
     return 0
 
 

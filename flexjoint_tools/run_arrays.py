@@ -55,10 +55,16 @@ def _config_path(reader: BagReader, config: Path | None) -> Path:
 def read_run_arrays(bag: Path, config: Path | None = None) -> tuple[RunArrays, Array]:
     """(RunArrays, ν_p) of the run recorded in ``bag``."""
     reader = BagReader(bag)
+    reader.require_complete()
     topics = reader.topics
     if "/" + contract.JOINT_STATES not in topics and contract.JOINT_STATES not in topics:
         raise BagError(f"{bag}: no joint_states topic: not a flexjoint run "
                        f"(topics: {', '.join(topics) or 'none'})")
+    for name, type_name in contract.TOPIC_TYPES.items():
+        info = topics.get("/" + name.lstrip("/"))
+        if info is not None and info.type != type_name:
+            raise BagError(f"{bag}: topic /{name.lstrip('/')} has type {info.type or '(unknown)'}"
+                           f"; the contract's is {type_name}")
     cfg = load_control_config(_config_path(reader, config))
     model = build_model(cfg.arm)
     hp = HalfPlaneSet.from_params(cfg.constraints)

@@ -89,14 +89,15 @@ class BagSink:
         self._field_views: list[tuple[Any, str]] = []
 
     @classmethod
-    def open(cls, path: str | Path, cfg: Any) -> BagSink:
-        """A new bag at ``path`` for the run configuration ``cfg`` (stored in custom_data)."""
+    def open(cls, path: str | Path, cfg: Any, **options: Any) -> BagSink:
+        """A new bag at ``path`` for the run configuration ``cfg`` (stored in custom_data);
+        ``options``: BagWriter's (compression, splitting)."""
         custom = {"flexjoint.contract_version": str(contract.CONTRACT_VERSION)}
         if getattr(cfg, "path", None) is not None:
             custom["flexjoint.config"] = Path(cfg.path).read_text()
         if getattr(cfg, "plant_set", ()):  # the plant differs from the controller's model
             custom["flexjoint.plant_set"] = json.dumps(dict(cfg.plant_set))
-        writer = BagWriter(path, custom_data=custom)
+        writer = BagWriter(path, custom_data=custom, **options)
         arm = cfg.sim.arm
         return cls(writer, arm.joints, cfg.sim.constraints.names, 1.0 / cfg.sim.integrator.h)
 

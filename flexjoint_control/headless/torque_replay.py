@@ -28,6 +28,7 @@ __all__ = ["replay_torques"]
 def _commands(torques_bag: Path, joints: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
     """(stamps_ns, U) of the bag's motor_command, reordered to the configuration's joints."""
     reader = BagReader(torques_bag)
+    reader.require_complete()
     info = reader.topics.get("/" + contract.MOTOR_COMMAND)
     if info is None:
         raise BagError(f"{torques_bag}: no {contract.MOTOR_COMMAND} topic to replay "

@@ -190,6 +190,12 @@ def _params() -> list[NodeParam]:
                   number("stale_timeout", gt=0.0)),
         NodeParam("restart_gap", 0.5, "samples stamped further apart start a new task [s]",
                   number("restart_gap", gt=0.0)),
+        NodeParam("bag_compression", "none", "chunk compression of the bag: none | zstd",
+                  choice("bag_compression", ("none", "zstd"))),
+        NodeParam("max_bag_size", 0, "split the bag into files of this size, 0: one file [B]",
+                  integer("max_bag_size", ge=0)),
+        NodeParam("max_bag_duration", 0.0, "split the bag into files of this span, 0: one [s]",
+                  number("max_bag_duration", ge=0.0)),
     ]  # fmt: skip
 
 
@@ -234,7 +240,12 @@ class SupervisorNode(Node):
         }  # fmt: skip
         STOP.defer()  # the bag exists from here on: a stop must reach close() (ros.signals)
         try:
-            self.writer = bagmod.BagWriter(self.bag_path, custom_data=custom)
+            self.writer = bagmod.BagWriter(
+                self.bag_path, custom_data=custom,
+                compression="" if s["bag_compression"] == "none" else s["bag_compression"],
+                max_bag_size=s["max_bag_size"],
+                max_bag_duration_ns=round(s["max_bag_duration"] * NS),
+            )  # fmt: skip
         except bagmod.BagError as exc:
             raise ConfigError("bag", str(exc)) from None
         self.bag_path = self.writer.path

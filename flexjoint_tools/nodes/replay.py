@@ -491,6 +491,7 @@ def run(args: argparse.Namespace, ros_args: Sequence[str] | None = None) -> int:
     """Check, then replay; the exit status (0 done or interrupted, 2 refused)."""
     try:
         reader = BagReader(args.bag)
+        reader.require_complete()
         plan = make_plan(reader, args.topics, args.rate, args.start, args.duration,
                          loop=args.loop, lockstep=args.lockstep)  # fmt: skip
         check_first_messages(reader, plan)
