@@ -42,7 +42,7 @@ class ForeignStorage:
         try:
             self._reader = Reader(directory)
             self._reader.open()
-        except Exception as exc:  # noqa: BLE001 (rosbags and apsw raise what they like)
+        except Exception as exc:  # rosbags and apsw raise what they like
             raise BagError(f"bag {directory} ({self.storage} storage): "
                            f"{_one_line(exc)}") from None  # fmt: skip
         self.connections = {c.topic: c for c in self._reader.connections}
@@ -70,7 +70,7 @@ class ForeignStorage:
         try:
             for conn, log, data in self._reader.messages(conns):
                 yield conn.topic, log, bytes(data)
-        except Exception as exc:  # noqa: BLE001 (a corrupt database, a bad zstd frame)
+        except Exception as exc:  # a corrupt database, a bad zstd frame
             raise BagError(f"bag {self.directory} ({self.storage} storage): "
                            f"{_one_line(exc)}") from None  # fmt: skip
 

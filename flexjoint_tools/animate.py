@@ -67,7 +67,7 @@ def frame_indices(t: Array, speed: float, fps: float) -> NDArray[np.int64]:
     """Index of the sample shown in each frame: the last one at or before t₀ + k speed / fps."""
     if not len(t):
         return np.zeros(0, np.int64)
-    n = int(math.floor((t[-1] - t[0]) * fps / speed + 1e-9)) + 1
+    n = math.floor((t[-1] - t[0]) * fps / speed + 1e-9) + 1
     times = t[0] + np.arange(n) * (speed / fps)
     return np.clip(np.searchsorted(t, times, side="right") - 1, 0, len(t) - 1)
 
@@ -77,8 +77,8 @@ def _frames(ra: RunArrays, elbow: Array, idx: NDArray[np.int64]) -> Iterator[np.
     import matplotlib
 
     matplotlib.use("Agg")
-    from matplotlib.figure import Figure
     from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
     fig = Figure(figsize=(SIZE_PX[0] / DPI, SIZE_PX[1] / DPI), dpi=DPI)
     canvas = FigureCanvasAgg(fig)
@@ -111,11 +111,17 @@ def _frames(ra: RunArrays, elbow: Array, idx: NDArray[np.int64]) -> Iterator[np.
                        np.zeros(len(normals)), angles="xy", scale_units="xy", scale=1,
                        color="tab:red", width=0.006)  # fmt: skip
     phases = ra.phase_at()
-    trail_n = max(1, int(round(TRAIL_S / np.median(np.diff(ra.t))))) if len(ra.t) > 1 else 1
+    trail_n = max(1, round(TRAIL_S / float(np.median(np.diff(ra.t))))) if len(ra.t) > 1 else 1
     width, height = canvas.get_width_height()
+    moving = (trail, arm, desired, arrows, title)
+    for artist in moving:  # drawn per frame over the static background (blitting)
+        artist.set_animated(True)
+    canvas.draw()
+    background = canvas.copy_from_bbox(fig.bbox)
     for k in idx.tolist():
         arm.set_data([0.0, elbow[k, 0], ra.tip[k, 0]], [0.0, elbow[k, 1], ra.tip[k, 1]])
-        trail.set_data(ra.tip[max(0, k - trail_n) : k + 1, 0], ra.tip[max(0, k - trail_n) : k + 1, 1])
+        k0 = max(0, k - trail_n)
+        trail.set_data(ra.tip[k0 : k + 1, 0], ra.tip[k0 : k + 1, 1])
         desired.set_data([ra.p_d[k, 0]], [ra.p_d[k, 1]])
         arrows.set_offsets(np.repeat(ra.tip[k : k + 1], len(normals), axis=0))
         vec = normals * (lam[k] * scale)[:, None]
@@ -124,7 +130,9 @@ def _frames(ra: RunArrays, elbow: Array, idx: NDArray[np.int64]) -> Iterator[np.
                                                               strict=True) if v > 0)  # fmt: skip
         title.set_text(f"t = {ra.t[k] - ra.t[0]:6.2f} s   {phases[k]}" + (f"   {forces}"
                        if forces else ""))  # fmt: skip
-        canvas.draw()
+        canvas.restore_region(background)
+        for artist in moving:
+            ax.draw_artist(artist)
         yield np.asarray(canvas.buffer_rgba()).reshape(height, width, 4)[:, :, :3]
 
 
@@ -189,9 +197,10 @@ def render(
     else:
         import imageio_ffmpeg
 
-        writer = imageio_ffmpeg.write_frames(str(out), SIZE_PX, fps=fps, codec="libx264",
-                                             pix_fmt_out="yuv420p", quality=6,
-                                             macro_block_size=16, ffmpeg_log_level="error")  # fmt: skip
+        writer = imageio_ffmpeg.write_frames(
+            str(out), SIZE_PX, fps=fps, codec="libx264", pix_fmt_out="yuv420p", quality=6,
+            macro_block_size=16, ffmpeg_log_level="error",
+        )  # fmt: skip
         writer.send(None)
         try:
             for f in frames:
@@ -203,14 +212,16 @@ def render(
 
 def animate_bag(
     bag: Path, out: Path | None = None, config: Path | None = None, *, speed: float = 1.0,
-    fps: float = 30.0,
+    fps: float = 30.0, ra: RunArrays | None = None, max_frames: int | None = None,
 ) -> AnimationResult:  # fmt: skip
-    """The animation of the run recorded in ``bag`` (default ``BAG/report/animation.mp4``)."""
-    ra, _ = read_run_arrays(bag, config)
+    """The animation of the run recorded in ``bag`` (default ``BAG/report/animation.mp4``);
+    ``ra``: its arrays if read already."""
+    if ra is None:
+        ra, _ = read_run_arrays(bag, config)
     model = build_model(load_control_config(_config_path(BagReader(bag), config)).arm)
     l1 = getattr(model, "l1", None)
     if l1 is None:
         raise BagError(f"{bag}: the animation draws two-link arms only")
     elbow = l1 * np.column_stack([np.cos(ra.q[:, 0]), np.sin(ra.q[:, 0])])
     out = out if out is not None else bag / "report" / "animation.mp4"
-    return render(ra, elbow, out, speed=speed, fps=fps)
+    return render(ra, elbow, out, speed=speed, fps=fps, max_frames=max_frames)

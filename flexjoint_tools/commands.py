@@ -196,7 +196,7 @@ def _report(args: argparse.Namespace) -> int:
         from flexjoint_tools.animate import animate_bag
 
         print(animate_bag(args.bag, out / "animation.mp4", args.config, speed=args.speed,
-                          fps=args.fps))  # fmt: skip
+                          fps=args.fps, ra=ra))  # fmt: skip
     return 0
 
 

@@ -93,7 +93,12 @@ def _summary(bag: Path, out: Path) -> dict:
 def our_results(ours, tmp_path_factory):
     root = tmp_path_factory.mktemp("our_results")
     assert main(["simulate", "--torques", str(ours), "--bag", str(root / "sim")]) == 0
-    return _summary(ours, root / "report"), BagReader(root / "sim")
+    return _numbers(ours), BagReader(root / "sim")
+
+
+def _numbers(bag: Path) -> dict:
+    """What the report's summary.json holds, without its figures."""
+    return json.loads(json.dumps(summarize(*read_run_arrays(bag))))
 
 
 @pytest.mark.parametrize("kind", list(FOREIGN))
@@ -110,7 +115,7 @@ def test_foreign_bag_gives_our_report_and_simulation(kind, ours, our_results, tm
     if kind == "sqlite3":  # the whole report (figures: seconds); the others, its numbers
         assert _summary(bag, tmp_path / "report") == summary
     else:
-        assert json.loads(json.dumps(summarize(*read_run_arrays(bag)))) == summary
+        assert _numbers(bag) == summary
     assert main(["simulate", "--torques", str(bag), "--bag", str(tmp_path / "sim")]) == 0
     theirs = BagReader(tmp_path / "sim")
     for topic in ("joint_states", "motor_states", "constraint_states"):
