@@ -59,23 +59,47 @@ class RepairReport:
 def repair(path: str | os.PathLike[str]) -> RepairReport:
     """Rewrite the MCAP summary and metadata.yaml of a bag whose writer died.
 
-    Everything readable is kept: every complete chunk, byte for byte, and the complete messages
-    of a torn final chunk. The repaired file is written beside the original and renamed over it
-    only once complete, so an interrupted repair loses nothing. A complete bag only gets its
-    metadata.yaml regenerated from the MCAP file.
+    Everything readable is kept: every complete chunk (byte for byte if uncompressed; a
+    compressed one is stored decompressed), and the complete messages of a torn final chunk. The
+    repaired file is written beside the original and renamed over it only once complete, so an
+    interrupted repair loses nothing. A complete file only gets its metadata.yaml entry
+    regenerated; of a split bag (``NAME_0.mcap``, ``NAME_1.mcap``, ...), each incomplete file is
+    repaired (usually the last one: the others were closed when the next one began).
     """
     directory, files, meta = _bag_files(Path(path).absolute())
-    if len(files) != 1:
-        raise BagError(f"bag {directory}: repair handles single-file bags, found {len(files)}")
-    file = files[0]
     custom = (meta or {}).get("custom_data") or None
+    entries: list[tuple[str, int, int, int]] = []
+    topics: dict[str, TopicInfo] = {}
+    reports = []
+    for file in files:
+        entry, file_topics, report = _repair_file(directory, file, custom)
+        entries.append(entry)
+        reports.append(report)
+        for topic, info in file_topics:
+            prev = topics.get(topic)
+            topics[topic] = info if prev is None else TopicInfo(
+                prev.type, prev.count + info.count, prev.qos, prev.type_hash)
+    _write_metadata_yaml(directory, _bag_metadata(entries, list(topics.items()), custom))
+    if len(reports) == 1:
+        return reports[0]
+    problems = "; ".join(f"{f.name}: {r.problem}" for f, r in zip(files, reports, strict=True)
+                         if r.problem)  # fmt: skip
+    return RepairReport(directory, all(r.was_complete for r in reports), problems,
+                        sum(r.chunks for r in reports), sum(r.messages for r in reports),
+                        sum(r.salvaged for r in reports), sum(r.dropped_bytes for r in reports))
+
+
+def _repair_file(
+    directory: Path, file: Path, custom: dict[str, str] | None
+) -> tuple[tuple[str, int, int, int], list[tuple[str, TopicInfo]], RepairReport]:
+    """Repair one MCAP file of the bag if incomplete: (its metadata.yaml file entry, its topics
+    with their counts, the report)."""
     with _open_mcap(file) as fh:
         scan = _scan_mcap(file, fh)
         if scan.complete:
             n = scan.message_count
-            info = _bag_metadata([(file.name, n, scan.start, scan.end)], _scan_topics(scan), custom)
-            _write_metadata_yaml(directory, info)
-            return RepairReport(directory, True, "", len(scan.chunks), n, 0, 0)
+            report = RepairReport(directory, True, "", len(scan.chunks), n, 0, 0)
+            return (file.name, n, scan.start, scan.end), _scan_topics(scan), report
         if not scan.header:
             raise BagError(f"{file}: no MCAP header record; nothing to repair")
         size = os.fstat(fh.fileno()).st_size
@@ -91,7 +115,8 @@ def repair(path: str | os.PathLike[str]) -> RepairReport:
             n = sum(out.counts.values())
             start, end = (out.start, out.end) if n else (0, 0)
             counted = _Scan(schemas=scan.schemas, channels=scan.channels, counts=out.counts)
-            info = _bag_metadata([(file.name, n, start, end)], _scan_topics(counted), custom)
+            file_topics = _scan_topics(counted)
+            info = _bag_metadata([(file.name, n, start, end)], file_topics, custom)
             out.add_metadata("rosbag2", {"serialized_metadata": _yaml_text(info)})
             out.finish()
         except BaseException:
@@ -100,9 +125,9 @@ def repair(path: str | os.PathLike[str]) -> RepairReport:
                 tmp.unlink()
             raise
     os.replace(tmp, file)
-    _write_metadata_yaml(directory, info)
     dropped = size - scan.data_end - salvaged_bytes
-    return RepairReport(directory, False, scan.problem, len(scan.chunks), n, salvaged, dropped)
+    report = RepairReport(directory, False, scan.problem, len(scan.chunks), n, salvaged, dropped)
+    return (file.name, n, start, end), file_topics, report
 
 
 def _rewrite(file: Path, fh: BinaryIO, scan: _Scan, out: _McapFile) -> tuple[int, int]:

@@ -145,3 +145,20 @@ def test_cli_refuses_a_negative_split(tmp_path, capsys):
     assert main(["run", "--duration", "0.1", "--bag", str(tmp_path / "b"),
                  "--max-bag-size", "-5"]) == 2  # fmt: skip
     assert "--max-bag-size" in capsys.readouterr().err
+
+
+def test_bag_repair_of_a_split_bag_with_a_torn_last_file(tmp_path, capsys):
+    bag = tmp_path / "killed"
+    last = _write(bag, 2500, max_bag_duration_ns=NS).files[-1]
+    data = last.read_bytes()
+    last.write_bytes(data[: len(data) * 2 // 3])  # a recorder killed in the middle of a chunk
+    assert not BagReader(bag).complete
+    assert main(["report", str(bag)]) == 2 and "bag-repair" in capsys.readouterr().err
+    assert main(["bag-repair", str(bag)]) == 0
+    reader = BagReader(bag)
+    assert reader.complete and len(reader.files) == 3
+    counts = [f["message_count"] for f in reader.metadata["files"]]
+    assert counts[:2] == [1101, 1100] and 0 < counts[2] < 549  # the closed files are intact
+    assert sum(counts) == reader.message_count == len(_rosbags_messages(bag))
+    js = reader.arrays("joint_states")["position"][:, 0]
+    assert np.array_equal(js, np.arange(len(js), dtype=float))
