@@ -35,6 +35,8 @@ TRAIL_S = 2.0  # tip trail shown [s]
 FORCE_ARROW_M = 0.25  # length of the largest contact force's arrow [m]
 SIZE_PX = (640, 480)  # frame size (even, as H.264 in yuv420p needs)
 DPI = 100
+AXES = (0.1, 0.1, 0.87, 0.82)  # the plot's place in the frame (room for the axis labels)
+FORCE_SHOWN_N = 0.05  # forces below this are not written in the title
 
 
 @dataclass(frozen=True, slots=True)
@@ -82,13 +84,13 @@ def _frames(ra: RunArrays, elbow: Array, idx: NDArray[np.int64]) -> Iterator[np.
 
     fig = Figure(figsize=(SIZE_PX[0] / DPI, SIZE_PX[1] / DPI), dpi=DPI)
     canvas = FigureCanvasAgg(fig)
-    ax = fig.add_axes((0.08, 0.08, 0.9, 0.84))
+    ax = fig.add_axes(AXES)
     pts = np.concatenate([ra.tip, elbow, np.zeros((1, 2)), ra.p_d, ra.p_nc])
     pts = pts[np.all(np.isfinite(pts), axis=1)]
     lo, hi = pts.min(axis=0) - 0.15, pts.max(axis=0) + 0.15
     span = max(hi - lo) / 2
     mid = (lo + hi) / 2
-    aspect = SIZE_PX[0] / SIZE_PX[1] * 0.9 / 0.84
+    aspect = SIZE_PX[0] / SIZE_PX[1] * AXES[2] / AXES[3]
     ax.set_xlim(mid[0] - span * aspect, mid[0] + span * aspect)
     ax.set_ylim(mid[1] - span, mid[1] + span)
     ax.set_aspect("equal")
@@ -103,10 +105,13 @@ def _frames(ra: RunArrays, elbow: Array, idx: NDArray[np.int64]) -> Iterator[np.
     (desired,) = ax.plot([], [], "x", color="tab:green", ms=9, mew=2)
     ax.legend(loc="upper right", fontsize=7)
     title = ax.set_title("", fontsize=9)
-    lam = np.nan_to_num(ra.lambda_, nan=0.0)
+    lam = np.maximum(np.nan_to_num(ra.lambda_, nan=0.0), 0.0)
     normals = ra.normals if ra.normals is not None else np.zeros((lam.shape[1], 2))
-    f_max = float(lam.max()) if lam.size else 0.0
-    scale = FORCE_ARROW_M / f_max if f_max > 0 else 0.0
+    # arrows scaled on the sustained forces (the 95th percentile of those in contact), not on
+    # the impacts' short peaks, which are drawn clipped to twice that length
+    held = lam[lam > FORCE_SHOWN_N]
+    f_ref = float(np.percentile(held, 95)) if held.size else 0.0
+    scale = FORCE_ARROW_M / f_ref if f_ref > 0 else 0.0
     arrows = ax.quiver(np.zeros(len(normals)), np.zeros(len(normals)), np.zeros(len(normals)),
                        np.zeros(len(normals)), angles="xy", scale_units="xy", scale=1,
                        color="tab:red", width=0.006)  # fmt: skip
@@ -124,10 +129,11 @@ def _frames(ra: RunArrays, elbow: Array, idx: NDArray[np.int64]) -> Iterator[np.
         trail.set_data(ra.tip[k0 : k + 1, 0], ra.tip[k0 : k + 1, 1])
         desired.set_data([ra.p_d[k, 0]], [ra.p_d[k, 1]])
         arrows.set_offsets(np.repeat(ra.tip[k : k + 1], len(normals), axis=0))
-        vec = normals * (lam[k] * scale)[:, None]
+        vec = normals * np.minimum(lam[k] * scale, 2 * FORCE_ARROW_M)[:, None]
         arrows.set_UVC(vec[:, 0], vec[:, 1])
-        forces = ", ".join(f"λ_{n} {v:.1f} N" for n, v in zip(ra.constraint_names, lam[k],
-                                                              strict=True) if v > 0)  # fmt: skip
+        forces = ", ".join(f"λ_{n} {v:.1f} N"
+                           for n, v in zip(ra.constraint_names, lam[k], strict=True)
+                           if v >= FORCE_SHOWN_N)  # fmt: skip
         title.set_text(f"t = {ra.t[k] - ra.t[0]:6.2f} s   {phases[k]}" + (f"   {forces}"
                        if forces else ""))  # fmt: skip
         canvas.restore_region(background)
@@ -150,7 +156,8 @@ def _draw_constraints(ax, ra: RunArrays) -> None:
         p0 = -o * n / float(n @ n)
         line = p0[None, :] + np.array([-10.0, 10.0])[:, None] * d[None, :]
         ax.plot(line[:, 0], line[:, 1], color="0.3", lw=1.5)
-        ax.annotate(name, np.clip(p0, [x0, y0], [x1, y1]), fontsize=8, color="0.3")
+        at = np.clip(p0 + 0.35 * d, [x0, y0], [x1, y1])  # beside the boundary, off the base
+        ax.annotate(name, at, fontsize=8, color="0.3", xytext=(3, 3), textcoords="offset points")
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1)
 
