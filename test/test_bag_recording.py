@@ -145,6 +145,9 @@ def test_cli_refuses_a_negative_split(tmp_path, capsys):
     assert main(["run", "--duration", "0.1", "--bag", str(tmp_path / "b"),
                  "--max-bag-size", "-5"]) == 2  # fmt: skip
     assert "--max-bag-size" in capsys.readouterr().err
+    assert main(["bringup", "--bag", str(tmp_path / "c"), "--max-bag-duration", "-1"]) == 2
+    assert "--max-bag-duration: must be >= 0" in capsys.readouterr().err
+    assert not (tmp_path / "c").exists()  # refused before any node started
 
 
 def test_bag_repair_of_a_split_bag_with_a_torn_last_file(tmp_path, capsys):
@@ -162,3 +165,33 @@ def test_bag_repair_of_a_split_bag_with_a_torn_last_file(tmp_path, capsys):
     assert sum(counts) == reader.message_count == len(_rosbags_messages(bag))
     js = reader.arrays("joint_states")["position"][:, 0]
     assert np.array_equal(js, np.arange(len(js), dtype=float))
+
+
+def test_supervisor_passes_its_recording_parameters_to_the_writer(tmp_path, ros_domain_id):
+    """The live recorder's parameters (bringup's --bag-compression / --max-bag-*) reach its
+    BagWriter: a zstd bag split by duration, as the headless run's options give."""
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    from flexjoint_control.nodes.supervisor import SupervisorNode
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        node = SupervisorNode(context=ctx, parameter_overrides=[
+            Parameter("bag", value=str(tmp_path / "live")),
+            Parameter("bag_compression", value="zstd"),
+            Parameter("max_bag_duration", value=0.25)])  # fmt: skip
+        w = node.writer
+        for k in range(600):  # 0.6 s of one topic, as the recorder writes it
+            t = NS + k * MS
+            w.write("joint_states", cdr.encode_joint_state(t, "", ("joint1", "joint2"),
+                                                           [0.0, 0.0]), t)  # fmt: skip
+        w.close()
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)
+    reader = BagReader(tmp_path / "live")
+    assert [p.name for p in reader.files] == [f"live_{k}.mcap" for k in range(3)]
+    assert {c[2] for c in _chunks(tmp_path / "live")} == {"zstd"}
+    assert reader.topics["/joint_states"].count == 600
