@@ -24,11 +24,12 @@ from numpy.typing import NDArray
 
 from flexjoint_bag import BagError, BagReader
 from flexjoint_common.model import build_model
+from flexjoint_common.schema import ConfigError
 from flexjoint_control.config import load_control_config
 from flexjoint_tools.report import RunArrays
 from flexjoint_tools.run_arrays import _config_path, read_run_arrays
 
-__all__ = ["AnimationResult", "animate_bag", "render"]
+__all__ = ["AnimationResult", "animate_bag", "check_options", "render"]
 
 Array = NDArray[np.float64]
 TRAIL_S = 2.0  # tip trail shown [s]
@@ -174,16 +175,21 @@ def _clip_halfplane(poly: Array, n: Array, o: float) -> Array:
     return np.array(out)
 
 
+def check_options(speed: float, fps: float) -> None:
+    """ConfigError naming the option for a speed or frame rate that cannot be rendered."""
+    if not (math.isfinite(speed) and speed > 0):
+        raise ConfigError("--speed", f"must be a finite number > 0, got {speed!r}")
+    if not (math.isfinite(fps) and 0 < fps <= 120):
+        raise ConfigError("--fps", f"must be in (0, 120], got {fps!r}")
+
+
 def render(
     ra: RunArrays, elbow: Array, out: Path, *, speed: float = 1.0, fps: float = 30.0,
     max_frames: int | None = None,
 ) -> AnimationResult:  # fmt: skip
     """Write the animation of ``ra`` (``elbow``: the elbow's position at each sample) to
     ``out``: MP4 unless ``out`` ends in ``.gif`` or no ffmpeg is found (then GIF)."""
-    if not (math.isfinite(speed) and speed > 0):
-        raise BagError(f"--speed: must be a finite number > 0, got {speed!r}")
-    if not (math.isfinite(fps) and 0 < fps <= 120):
-        raise BagError(f"--fps: must be in (0, 120], got {fps!r}")
+    check_options(speed, fps)
     if len(ra.t) == 0:
         raise BagError("the bag holds no joint_states sample to animate")
     idx = frame_indices(ra.t, speed, fps)

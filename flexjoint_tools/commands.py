@@ -186,6 +186,10 @@ def _report(args: argparse.Namespace) -> int:
     from flexjoint_tools.report import write_report
     from flexjoint_tools.run_arrays import read_run_arrays
 
+    if args.animate:
+        from flexjoint_tools.animate import check_options
+
+        check_options(args.speed, args.fps)
     ra, nu_p = read_run_arrays(args.bag, args.config)
     out = args.out if args.out is not None else args.bag / "report"
     summary, figs = write_report(ra, out, nu_p)

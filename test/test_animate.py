@@ -49,3 +49,12 @@ def test_frame_indices_pick_the_sample_at_or_before_each_frame_time():
     assert idx.tolist() == [0, 250, 500, 750, 1000]
     assert frame_indices(t, speed=2.0, fps=2).tolist() == [0, 1000]
     assert frame_indices(t, speed=4.0, fps=2).tolist() == [0]
+
+
+@pytest.mark.parametrize(("option", "value"), [("--speed", "0"), ("--fps", "nan")])
+def test_bad_animation_options_are_refused_before_any_work(bag, tmp_path, capsys, option,
+                                                           value):  # fmt: skip
+    out = tmp_path / "report"
+    assert main(["report", str(bag), "--out", str(out), "--animate", option, value]) == 2
+    assert f"{option}: must be" in capsys.readouterr().err
+    assert not out.exists()
