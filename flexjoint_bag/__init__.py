@@ -1,8 +1,14 @@
 """rosbag2 bags (MCAP storage, metadata version 9) written, read and repaired without ROS.
 
 Modules: :mod:`.writer` (BagWriter, BlockLayout), :mod:`.reader` (BagReader, BagMessage),
-:mod:`.repair`, :mod:`.mcap` (the MCAP records), :mod:`.metadata` (metadata.yaml), :mod:`.qos`
-(offered QoS profiles), :mod:`.topics`, :mod:`.yaml_block`. The public names are re-exported here.
+:mod:`.foreign` (other storages through rosbags), :mod:`.repair`, :mod:`.mcap` (the MCAP
+records), :mod:`.metadata` (metadata.yaml), :mod:`.qos` (offered QoS profiles), :mod:`.topics`,
+:mod:`.yaml_block`. The public names are re-exported here.
+
+Like ``ros2 bag record``, the writer can compress its chunks (zstd) and split a recording into
+``NAME_0.mcap``, ``NAME_1.mcap``, ... by size or duration; the reader reads MCAP from any writer
+(uncompressed, zstd or lz4 chunks) and, through ``rosbags``, rosbag2's sqlite3 storage and its
+file or message compression.
 
 A bag is a directory ``NAME/`` holding ``NAME_0.mcap`` and ``metadata.yaml``, as ``ros2 bag
 record -s mcap`` (Jazzy) writes it: MCAP profile ``ros2``, ``cdr`` messages, ``ros2msg`` schemas
