@@ -14,6 +14,7 @@ Usage: ``.venv/bin/python bench/bag_compression.py [--duration 60] [--repeats 3]
 from __future__ import annotations
 
 import argparse
+import math
 import shutil
 import sys
 import tempfile
@@ -21,7 +22,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from flexjoint_bag import BagReader
+from flexjoint_bag import BagReader, BagWriter
 from flexjoint_common.config import default_config_path
 from flexjoint_control.headless.recording import BagSink
 from flexjoint_control.headless.runner import load_run_config, simulate
@@ -59,6 +60,27 @@ def run(cfg: Any, duration: float, bag: Path | None, options: dict[str, Any]) ->
         out["size"] = sum(p.stat().st_size for p in reader.files)
         out["files"] = len(reader.files)
     return out
+
+
+def live_path(path: Path, seconds: float, options: dict[str, Any]) -> float:
+    """CPU [s] of the live recorder's path: nine contract topics at 1 kHz, one ``write`` of
+    recorded CDR bytes per message (what the supervisor's raw subscriptions hand it)."""
+    from flexjoint_common import contract
+    from flexjoint_common.msgdefs import cdr
+
+    topics = ("joint_states", "motor_states", "constraint_states", "contact_wrench", "/clock",
+              "motor_command", "lyapunov", "ee_reference", "ee_nominal")  # fmt: skip
+    t0 = time.process_time()
+    with BagWriter(path, **options) as w:
+        for topic in topics:
+            w.create_topic(topic, contract.TOPIC_TYPES[topic])
+        for k in range(round(seconds * 1000)):
+            t = 10**9 + k * 10**6
+            x = [0.3 * math.sin(k * 1e-3), 0.2 * math.cos(k * 1e-3)]
+            js = cdr.encode_joint_state(t, "", ("joint1", "joint2"), x, x, x)
+            for topic in topics:
+                w.write(topic, js, t, t)
+    return time.process_time() - t0
 
 
 def main() -> None:
@@ -103,6 +125,12 @@ def main() -> None:
                   f"{rec:+8.2f}s {r['index'] / 1024:10.0f} KiB")
         print("  recorder = CPU - CPU without a bag; summary index = the writer's chunk "
               "indexes and counts of the file open at the end")
+        print("live recorder's path (write() per message, 9 topics at 1 kHz, JointState bytes):")
+        for i, (name, options) in enumerate(
+                (("uncompressed", {}), ("zstd level 1", {"compression": "zstd"}))):
+            cpu = min(live_path(root / f"live{i}_{k}", args.duration, options)
+                      for k in range(args.repeats))  # fmt: skip
+            print(f"  {name:26s} {cpu:6.2f}s CPU for {args.duration:g} s of recording")
     finally:
         shutil.rmtree(root, ignore_errors=True)
 
