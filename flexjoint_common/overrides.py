@@ -8,6 +8,7 @@ sides see the change). Plant-only overrides of a run (``--plant-set``) are
 
 from __future__ import annotations
 
+import re
 import tempfile
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -17,7 +18,7 @@ import yaml
 
 from flexjoint_common.schema import ConfigError
 
-__all__ = ["apply_overrides", "parse_items", "set_dotted"]
+__all__ = ["apply_overrides", "assign", "parse_items", "set_dotted"]
 
 
 def parse_items(items: Iterable[str], option: str = "--set") -> dict[str, Any]:
@@ -35,21 +36,16 @@ def parse_items(items: Iterable[str], option: str = "--set") -> dict[str, Any]:
 
 
 def set_dotted(params: dict[str, Any], values: Mapping[str, Any]) -> dict[str, Any]:
-    """``params`` (a ``ros__parameters`` mapping, changed in place) with each ``a.b.c`` set."""
+    """``params`` (a ``ros__parameters`` mapping, changed in place) with each ``a.b.c`` (or list
+    entry ``a.b.c[i]``) set (:func:`assign`)."""
     for key, value in values.items():
-        node = params
-        parts = key.split(".")
-        for part in parts[:-1]:
-            nxt = node.setdefault(part, {})
-            if not isinstance(nxt, dict):
-                raise ConfigError(key, f"'{part}' is not a section")
-            node = nxt
-        node[parts[-1]] = value
+        assign(params, key, value)
     return params
 
 
 def apply_overrides(path: Path, items: list[str]) -> Path:
-    """A copy of the parameter file at ``path`` with each ``a.b.c=VALUE`` applied (VALUE is YAML).
+    """A copy of the parameter file at ``path`` with each ``a.b.c=VALUE`` (or ``a.b.c[i]=VALUE``)
+    applied (VALUE is YAML).
 
     The copy is validated like any file when loaded; unknown keys are refused there.
     """
@@ -65,3 +61,29 @@ def apply_overrides(path: Path, items: list[str]) -> Path:
     with open(fd, "w") as f:
         yaml.safe_dump(doc, f, sort_keys=False)
     return Path(tmp)
+
+
+_KEY = re.compile(r"^(?P<path>[A-Za-z_]\w*(?:\.[A-Za-z_]\w*)*)(?:\[(?P<index>\d+)\])?$")
+
+
+def assign(params: dict[str, Any], key: str, value: Any) -> None:
+    """``params[a][b][c] = value`` for the key ``a.b.c`` (sections created as needed), or its
+    entry i for ``a.b.c[i]`` (of a list already there)."""
+    m = _KEY.match(key)
+    if m is None:
+        raise ConfigError(key, "not a parameter key (a.b.c or a.b.c[i])")
+    parts = m["path"].split(".")
+    node = params
+    for part in parts[:-1]:
+        nxt = node.setdefault(part, {})
+        if not isinstance(nxt, dict):
+            raise ConfigError(key, f"'{part}' is not a section")
+        node = nxt
+    if m["index"] is None:
+        node[parts[-1]] = value
+        return
+    seq, i = node.get(parts[-1]), int(m["index"])
+    if not isinstance(seq, list) or i >= len(seq):
+        what = f"{len(seq)} entries" if isinstance(seq, list) else "not a list"
+        raise ConfigError(key, f"no entry [{i}] (the value there is {what})")
+    seq[i] = value

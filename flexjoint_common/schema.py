@@ -10,6 +10,7 @@ sizes up front and raises :class:`ConfigError` naming the full key, e.g.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import types
 import typing
@@ -120,7 +121,7 @@ def build_section(cls: type, data: Any, prefix: str) -> Any:
         data = {}
     if not isinstance(data, Mapping):
         raise ConfigError(prefix, f"expected a mapping, got {_kind(data)}")
-    hints = typing.get_type_hints(cls)
+    hints = _type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}
     for key in data:
         if key not in fields:
@@ -146,6 +147,12 @@ def build_section(cls: type, data: Any, prefix: str) -> Any:
     if check is not None:
         check(prefix)
     return obj
+
+
+@functools.cache
+def _type_hints(cls: type) -> dict[str, Any]:
+    """``typing.get_type_hints`` of a section, evaluated once (most of a section's build)."""
+    return typing.get_type_hints(cls)
 
 
 def _convert(tp: Any, value: Any, key: str, meta: Mapping[str, Any]) -> Any:

@@ -6,11 +6,13 @@ Every gain and design constant lives here, validated on load; nothing is buried 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
-from flexjoint_common.config import ArmParams, ConstraintSetParams, load_sections
-from flexjoint_common.schema import ConfigError, param
+from flexjoint_common.config import ArmParams, ConstraintSetParams, build_sections
+from flexjoint_common.schema import ConfigError, param, read_param_file
 
 __all__ = [
     "CircleParams",
@@ -18,6 +20,7 @@ __all__ = [
     "ControlParams",
     "DetectionParams",
     "TaskParams",
+    "control_config",
     "load_control_config",
 ]
 
@@ -163,6 +166,11 @@ CONTROL_SECTIONS = {
 
 def load_control_config(path: str | Path, node: str | None = None) -> ControlConfig:
     """Read and validate the controller's and supervisor's sections of a parameter file."""
-    cfg = ControlConfig(**load_sections(path, CONTROL_SECTIONS, node))
+    return control_config(read_param_file(path, node))
+
+
+def control_config(params: Mapping[str, Any]) -> ControlConfig:
+    """The same from an already-read ``ros__parameters`` mapping."""
+    cfg = ControlConfig(**build_sections(params, CONTROL_SECTIONS))
     cfg.validate()
     return cfg

@@ -2,15 +2,24 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
-from flexjoint_common.config import ArmParams, ConstraintSetParams, load_sections
+from flexjoint_common.config import ArmParams, ConstraintSetParams, build_sections
 from flexjoint_common.contract import ARM_DIAGNOSTIC_NAME, is_arm_status
-from flexjoint_common.schema import ConfigError, param
+from flexjoint_common.schema import ConfigError, param, read_param_file
 
-__all__ = ["SIM_SECTIONS", "IntegratorParams", "SensorParams", "SimConfig", "SimulatorParams",
-           "load_sim_config"]
+__all__ = [
+    "SIM_SECTIONS",
+    "IntegratorParams",
+    "SensorParams",
+    "SimConfig",
+    "SimulatorParams",
+    "load_sim_config",
+    "sim_config",
+]
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -150,4 +159,9 @@ SIM_SECTIONS = {
 
 def load_sim_config(path: str | Path, node: str | None = None) -> SimConfig:
     """Read and validate the simulator's sections of a parameter file."""
-    return SimConfig(**load_sections(path, SIM_SECTIONS, node))
+    return sim_config(read_param_file(path, node))
+
+
+def sim_config(params: Mapping[str, Any]) -> SimConfig:
+    """The same from an already-read ``ros__parameters`` mapping."""
+    return SimConfig(**build_sections(params, SIM_SECTIONS))

@@ -310,6 +310,9 @@ COMMANDS: dict[str, Command] = {
     "snapshot": ("one instant of a bring-up's arm_markers drawn as a PNG",
                  lambda p: importlib.import_module("flexjoint_tools.snapshot").add_arguments(p),
                  lambda a: importlib.import_module("flexjoint_tools.snapshot").run(a)),
+    "sweep": ("parameter sweep of headless runs on Dask: a table of metrics, ranking, plots",
+              lambda p: importlib.import_module("flexjoint_tools.sweep").add_arguments(p),
+              lambda a: importlib.import_module("flexjoint_tools.sweep").run(a)),
     "check-driver": ("conformance check of a live, idle arm against CONTRACT.md (ROS 2)",
                      lambda p: importlib.import_module("flexjoint_tools.check_driver")
                      .add_arguments(p),

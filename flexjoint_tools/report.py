@@ -12,197 +12,69 @@ Fig. 1 right (V over the first round, phases shaded), Fig. 2 (V(τ₀ᵏ) per cy
 from __future__ import annotations
 
 import json
-import math
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from flexjoint_tools.metrics import (
+    PHASE_KINDS,
+    RunArrays,
+    Transition,
+    cycle_events,
+    detachments,
+    error_stats,
+    lambda_settled,
+    non_finite,
+    penetration,
+    round_slack,
+    rounds,
+    run_metrics,
+    tip_error,
+)
+
 __all__ = ["RunArrays", "Transition", "figures", "summarize", "write_report"]
 
 Array = NDArray[np.float64]
 
 
-@dataclass(frozen=True, slots=True)
-class Transition:
-    """One `task_phase` message."""
-
-    t: float
-    phase: str
-    cycle: int
-    active: tuple[str, ...]
-    reason: str = ""  # "timeout" (t_f forced at the bound on I_k), "abort" (task stopped)
-
-
-@dataclass
-class RunArrays:
-    """A run on the sample grid of joint_states (other topics aligned by stamp)."""
-
-    t: Array
-    q: Array
-    theta: Array
-    U: Array  # applied (motor_states.effort)
-    U_cmd: Array  # motor_command, aligned to the sample it was computed from (NaN if missing)
-    V: Array  # lyapunov, aligned likewise
-    gap: Array
-    lambda_: Array
-    tip: Array
-    p_d: Array
-    p_nc: Array
-    constraint_names: tuple[str, ...]
-    transitions: list[Transition] = field(default_factory=list)
-    normals: Array | None = None
-    offsets: Array | None = None
-    period: float | None = None  # of the nominal, for the rounds of §7
-
-    @classmethod
-    def from_result(
-        cls,
-        res: Any,
-        names: tuple[str, ...],
-        normals: Array,
-        offsets: Array,
-        period: float | None = None,
-    ) -> RunArrays:
-        """From a headless ``RunResult`` (no bag)."""
-        trs = [Transition(s.stamp, s.phase.value, s.cycle, s.active, s.reason)
-               for s in res.transitions]
-        return cls(
-            res.t,
-            res.q,
-            res.theta,
-            res.U,
-            res.U_cmd,
-            res.V,
-            res.gap,
-            res.lambda_,
-            res.tip,
-            res.p_d,
-            res.p_nc,
-            names,
-            trs,
-            normals,
-            offsets,
-            period,
-        )
-
-    def phase_at(self) -> list[str]:
-        """Phase label per sample."""
-        labels = ["free"] * len(self.t)
-        idx = 0
-        cur = "free"
-        for k, t in enumerate(self.t):
-            while idx < len(self.transitions) and self.transitions[idx].t <= t + 1e-12:
-                cur = self.transitions[idx].phase
-                idx += 1
-            labels[k] = cur
-        return labels
-
-
-def _rounds(ra: RunArrays) -> list[tuple[float, float]]:
-    """Rounds of §7: [rT, (r + 1)T) with T the nominal's period (the last may be partial)."""
-    T = ra.period
-    t0, t1 = float(ra.t[0]), float(ra.t[-1])
-    if not T or T <= 0:
-        return [(t0, t1 + 1e-9)]
-    out = []
-    r = int(t0 // T)
-    while r * T <= t1 + 1e-9:
-        a, b = max(r * T, t0), min((r + 1) * T, t1 + 1e-9)
-        if b - a > 1e-6:
-            out.append((a, b))
-        r += 1
-    return out
-
-
-def _cycle_events(ra: RunArrays) -> list[dict[str, Any]]:
-    """Per transition cycle: τ₀ (approach), t₀ (impact), t_f (constrained), V(τ₀), impacts."""
-    cycles: list[dict[str, Any]] = []
-    trs = ra.transitions
-    for i, tr in enumerate(trs):
-        if tr.phase != "approach":
-            continue
-        c: dict[str, Any] = {"cycle": tr.cycle, "tau_0": tr.t, "t_0": None, "t_f": None}
-        for nxt in trs[i + 1 :]:
-            if nxt.phase == "impact" and c["t_0"] is None:
-                c["t_0"] = nxt.t
-            elif nxt.reason == "abort":
-                c["aborted"] = nxt.t
-                break
-            elif nxt.phase == "constrained" and c["t_0"] is not None:
-                c["t_f"] = nxt.t
-                c["active"] = list(nxt.active)
-                c["timed_out"] = nxt.reason == "timeout"
-                break
-            elif nxt.phase == "approach":
-                break
-        k = int(np.searchsorted(ra.t, tr.t - 1e-12))
-        if k < len(ra.V) and math.isfinite(ra.V[k]):
-            c["V_tau_0"] = float(ra.V[k])
-        if c["t_0"] is not None:
-            end = c["t_f"] if c["t_f"] is not None else ra.t[-1]
-            sel = (ra.t >= c["t_0"] - 1e-9) & (ra.t <= end + 1e-9)
-            # impacts: samples where a constraint's force starts (λ from 0 to > 0)
-            lam = ra.lambda_[sel] > 0.0
-            starts = lam[1:] & ~lam[:-1]
-            c["impacts"] = int(starts.sum() + lam[0].sum())
-        cycles.append(c)
-    return cycles
-
-
-def _detachments(ra: RunArrays) -> list[dict[str, Any]]:
-    out = []
-    prev_active: tuple[str, ...] = ()
-    for tr in ra.transitions:
-        if tr.phase == "detach" and len(tr.active) < len(prev_active):
-            out.append({"t_d": tr.t, "released": sorted(set(prev_active) - set(tr.active))})
-        prev_active = tr.active
-    return out
-
-
 def summarize(ra: RunArrays, nu_p: Array | None = None) -> dict[str, Any]:
-    """`summary.json`: per round penetration, tip errors per phase kind, λ vs ν_p, events."""
-    phases = np.array(ra.phase_at())
-    err = np.linalg.norm(ra.tip - ra.p_d, axis=1)
-    # a round ending within two sample periods of T is complete (1 kHz, 500 Hz, ... arms)
-    slack = max(2e-3, 2.0 * float(np.median(np.diff(ra.t)))) if len(ra.t) > 1 else 2e-3
-    rounds = []
-    for r, (a, b) in enumerate(_rounds(ra)):
+    """`summary.json`: per round penetration, tip errors per phase kind, λ vs ν_p, events, and
+    the run's flat metrics (those of a sweep's row, :func:`flexjoint_tools.metrics.run_metrics`)."""
+    phases = ra.phase_at()
+    err = tip_error(ra)
+    slack = round_slack(ra)
+    entries = []
+    for r, (a, b) in enumerate(rounds(ra)):
         sel = (ra.t >= a) & (ra.t < b)
         entry: dict[str, Any] = {"round": r, "t_start": a, "t_end": b}
-        entry["max_penetration"] = {
-            name: float(max(0.0, -ra.gap[sel, i].min())) if sel.any() else 0.0
-            for i, name in enumerate(ra.constraint_names)
-        }
+        entry["max_penetration"] = penetration(ra, sel)
         tip_err = {}
-        for kind in ("free", "approach", "impact", "constrained", "detach"):
-            s = sel & (phases == kind)
-            if s.any():
-                tip_err[kind] = {
-                    "max": float(err[s].max()),
-                    "rms": float(np.sqrt(np.mean(err[s] ** 2))),
-                }
+        for kind in PHASE_KINDS:
+            stats = error_stats(err, sel & (phases == kind))
+            if stats is not None:
+                tip_err[kind] = stats
         entry["tip_error"] = tip_err
         if nu_p is not None:
-            entry["lambda_vs_nu_p"] = _lambda_settled(ra, sel, phases, nu_p)
-        entry["finite"] = bool(np.all(np.isfinite(ra.q[sel])) and np.all(np.isfinite(ra.U[sel])))
+            entry["lambda_vs_nu_p"] = lambda_settled(ra, sel, phases, nu_p)
+        entry["finite"] = non_finite(ra, sel) == 0
         entry["complete"] = bool(ra.period is not None and b - a >= ra.period - slack)
         entry["phases"] = sorted(set(phases[sel].tolist()))
-        rounds.append(entry)
-    cycles = _cycle_events(ra)
+        entries.append(entry)
+    cycles = cycle_events(ra)
     status, problems = _status(ra, cycles)
     return {
         "status": status,
         "problems": problems,
         "duration": float(ra.t[-1] - ra.t[0]),
         "samples": len(ra.t),
-        "rounds": rounds,
+        "rounds": entries,
         "cycles": cycles,
-        "detachments": _detachments(ra),
+        "detachments": detachments(ra),
         "V_tau_0": [c.get("V_tau_0") for c in cycles],
         "phases_visited": sorted(set(phases.tolist())),
+        "metrics": run_metrics(ra, nu_p),
     }
 
 
@@ -225,29 +97,6 @@ def _status(ra: RunArrays, cycles: list[dict[str, Any]]) -> tuple[str, list[str]
     return status, problems
 
 
-def _lambda_settled(ra: RunArrays, sel: Array, phases: Array, nu_p: Array) -> dict[str, Any]:
-    """λ on settled constrained phases (the last 80 % of each), relative to ν_p."""
-    out: dict[str, Any] = {}
-    con = sel & (phases == "constrained")
-    idx = np.flatnonzero(con)
-    if idx.size == 0:
-        return out
-    # split into contiguous segments, keep the settled tail of each
-    cuts = np.flatnonzero(np.diff(idx) > 1) + 1
-    for seg in np.split(idx, cuts):
-        tail = seg[int(0.2 * len(seg)) :]
-        for i, name in enumerate(ra.constraint_names):
-            lam = ra.lambda_[tail, i]
-            on = lam > 0.0
-            if on.mean() < 0.5:
-                continue
-            rel = np.abs(lam[on] - nu_p[i]) / nu_p[i]
-            d = out.setdefault(name, {"max_rel_error": 0.0, "mean": []})
-            d["max_rel_error"] = max(d["max_rel_error"], float(rel.max()))
-            d["mean"].append(float(lam[on].mean()))
-    return out
-
-
 def figures(ra: RunArrays, out_dir: Path, circle: dict[str, Any] | None = None) -> list[Path]:
     """Draw the paper's figures as PNG files into ``out_dir``."""
     import matplotlib
@@ -257,10 +106,9 @@ def figures(ra: RunArrays, out_dir: Path, circle: dict[str, Any] | None = None) 
 
     out_dir.mkdir(parents=True, exist_ok=True)
     paths: list[Path] = []
-    rounds = _rounds(ra)
-    first = rounds[0]
+    first = rounds(ra)[0]
     f_sel = (ra.t >= first[0]) & (ra.t < first[1])
-    phases = np.array(ra.phase_at())
+    phases = ra.phase_at()
 
     def save(fig, name):
         p = out_dir / name
@@ -292,7 +140,7 @@ def figures(ra: RunArrays, out_dir: Path, circle: dict[str, Any] | None = None) 
     save(fig, "fig1_right_V_first_round.png")
 
     # Fig. 2: V(τ₀ᵏ) per cycle
-    cycles = _cycle_events(ra)
+    cycles = cycle_events(ra)
     vt = [(c["cycle"], c["V_tau_0"]) for c in cycles if c.get("V_tau_0") is not None]
     fig, ax = plt.subplots(figsize=(6, 3.5))
     if vt:

@@ -1,4 +1,4 @@
-"""A run's bag as :class:`~.report.RunArrays`, aligned on the joint_states samples.
+"""A run's bag as :class:`~.metrics.RunArrays`, aligned on the joint_states samples.
 
 Works on any bag holding the contract topics, recorded headless or live: topics are matched to
 the samples by header stamp (the contract gives the four arm topics of one step the same stamp,
@@ -23,7 +23,7 @@ from flexjoint_common.config import default_config_path
 from flexjoint_common.constraints import HalfPlaneSet
 from flexjoint_common.model import build_model
 from flexjoint_control.config import load_control_config
-from flexjoint_tools.report import RunArrays, Transition
+from flexjoint_tools.metrics import RunArrays, Transition
 
 __all__ = ["read_run_arrays"]
 

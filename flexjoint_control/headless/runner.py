@@ -7,11 +7,12 @@ gives identical values.
 
 from __future__ import annotations
 
+import copy
 import math
 import sys
 import time
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -23,17 +24,28 @@ from flexjoint_common import jit
 from flexjoint_common.constraints import HalfPlaneSet
 from flexjoint_common.model import build_model
 from flexjoint_common.sample import Sample
-from flexjoint_control.config import ControlConfig, load_control_config
+from flexjoint_common.schema import read_param_file
+from flexjoint_control.config import ControlConfig, control_config
 from flexjoint_control.headless import compiled_loop
 from flexjoint_control.law.controllers import LAWS, FlexibleController, RigidController
 from flexjoint_control.law.signals import Phase
 from flexjoint_control.task.phase_machine import CycleRecord, DetachRecord, PhaseMachine, PhaseState
 from flexjoint_control.task.plan import TaskPlan
-from flexjoint_sim.config import SimConfig, load_sim_config
+from flexjoint_sim.config import SimConfig, sim_config
 from flexjoint_sim.plant import Plant
 from flexjoint_sim.state import PlantState
 
-__all__ = ["RunConfig", "RunResult", "build_loop", "load_run_config", "simulate", "trace"]
+__all__ = [
+    "RunConfig",
+    "RunResult",
+    "build_loop",
+    "check_params",
+    "load_run_config",
+    "plan_inputs",
+    "run_config",
+    "simulate",
+    "trace",
+]
 
 Array = NDArray[np.float64]
 PHASES = [p.value for p in Phase]
@@ -54,8 +66,33 @@ class RunConfig:
 
 def load_run_config(path: str | Path) -> RunConfig:
     """Load and validate every section of a parameter file, and that its task is feasible."""
-    control = load_control_config(path)
-    return RunConfig(load_sim_config(path), control, Path(path), TaskPlan.from_config(control))
+    return run_config(read_param_file(path), path=Path(path))
+
+
+def run_config(
+    params: Mapping[str, Any], plan: TaskPlan | None = None, path: Path | None = None
+) -> RunConfig:
+    """The same from already-read ``ros__parameters``; ``plan``: a plan of equal arm,
+    constraints and task sections (:func:`plan_inputs`), reused (one costs ~40 ms)."""
+    control = control_config(params)
+    sim = sim_config(params)
+    if plan is None or plan_inputs(plan.source) != plan_inputs(control):
+        plan = TaskPlan.from_config(control)
+    else:
+        plan = copy.copy(plan)
+        plan.source = control
+    return RunConfig(sim, control, path, plan)
+
+
+def check_params(params: Mapping[str, Any]) -> None:
+    """Validate the sections of :func:`run_config` (ConfigError naming the key), no plan built."""
+    control_config(params)
+    sim_config(params)
+
+
+def plan_inputs(control: ControlConfig | None) -> tuple | None:
+    """What a :class:`.task.TaskPlan` is built from (arm, constraints, task sections)."""
+    return None if control is None else (control.arm, control.constraints, control.task)
 
 
 @dataclass
