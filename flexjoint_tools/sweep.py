@@ -569,12 +569,11 @@ def run_sweep(
     return outcome
 
 
-class _StopSignalError(Exception):
-    pass
+_STOP: list[int] = []  # the signals received while a sweep runs
 
 
 def _on_signal(signum: int, frame: Any) -> None:
-    raise _StopSignalError(signal.Signals(signum).name)
+    _STOP.append(signum)
 
 
 def _run_tasks(spec, out, tasks, todo, rows, scheduler, workers, progress, worst_bags) -> bool:
@@ -583,38 +582,46 @@ def _run_tasks(spec, out, tasks, todo, rows, scheduler, workers, progress, worst
     from dask.distributed import as_completed
     from tqdm import tqdm
 
+    _STOP.clear()
     previous = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     client = cluster = bar = None
     try:
         client, cluster = _client(scheduler, workers)
         client.register_plugin(WarmKernels())  # returns once every worker has run it
+        if _STOP:
+            return True
         bar = tqdm(total=len(tasks), initial=len(rows), unit="run", desc="sweep",
                    file=sys.stderr, disable=not progress, dynamic_ncols=True)  # fmt: skip
         token = uuid.uuid4().hex[:8]  # this sweep's tasks, apart from another client's
         by_key = {f"flexjoint-run-{t.index}-{t.run_id}-{token}": t for t in todo}
-        futures = client.map(execute, todo, key=list(by_key), pure=False)
+        pending = as_completed(client.map(execute, todo, key=list(by_key), pure=False))
         last = time.monotonic()
         with open(out / JOURNAL, "a") as journal:
-            for fut in as_completed(futures):
-                task = by_key[fut.key]
-                try:
-                    row = fut.result()
-                except Exception as exc:  # the worker died (KilledWorker), cancelled, ...
-                    row = {"run": task.index, "run_id": task.run_id, "status": "lost",
-                           "error": f"{type(exc).__name__}: {exc}"}  # fmt: skip
-                fut.release()
-                rows[task.index] = row
-                journal.write(json.dumps(row) + "\n")  # NaN as NaN
-                journal.flush()
-                bar.update(1)
+            while not pending.is_empty():
+                if _STOP:  # SIGINT / SIGTERM: the rows so far are kept, the rest dropped
+                    return True
+                batch = pending.next_batch(block=False)
+                if not batch:
+                    time.sleep(0.05)
+                    continue
+                for fut in batch:
+                    task = by_key[fut.key]
+                    try:
+                        row = fut.result()
+                    except Exception as exc:  # the worker died (KilledWorker), cancelled, ...
+                        row = {"run": task.index, "run_id": task.run_id, "status": "lost",
+                               "error": f"{type(exc).__name__}: {exc}"}  # fmt: skip
+                    fut.release()
+                    rows[task.index] = row
+                    journal.write(json.dumps(row) + "\n")  # NaN as NaN
+                    journal.flush()
+                    bar.update(1)
                 if time.monotonic() - last > CHECKPOINT_PERIOD:
                     _write_table(out, build_table(spec, tasks, rows))
                     last = time.monotonic()
         if worst_bags:
             _record_worst(client, spec, out, tasks, rows, worst_bags)
         return False
-    except _StopSignalError:
-        return True
     finally:
         if bar is not None:
             bar.close()
