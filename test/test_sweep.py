@@ -94,12 +94,11 @@ def scheduler(tmp_path_factory):
         with Client(address, timeout=30) as client:
             client.wait_for_workers(2, timeout=90)
         yield address
-    finally:
+    finally:  # the workers first (they close their connection), then the scheduler
         for p in reversed(procs):
             p.terminate()
-        for p in reversed(procs):
             try:
-                p.wait(timeout=20)
+                p.wait(timeout=5)
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
