@@ -15,6 +15,7 @@ Timeline of one step (the node's loop)::
 ``tick(s_k)`` is called once per step, just before the step from sample k to sample k + 1. The
 command computed from sample k (stamp s_k) is on time if it was accepted since the previous tick;
 otherwise the step is *missed* and reuses the held command (counted in ``running`` only).
+A tick that comes late (the loop stalled) counts the periods it skipped as missed deadlines too.
 
 ros2_control-style arrays (``offer_array``) carry no stamp. Unless the caller supplies one, such a
 command is judged by arrival: accepted between two ticks, it counts as the command computed from
@@ -301,24 +302,35 @@ class CommandGate:
         """True if the command for the sample stamped ``sample_stamp_ns`` has arrived."""
         return self._pending is not None and self._pending >= sample_stamp_ns
 
-    def tick(self, sample_stamp_ns: int) -> Applied:
-        """Decide the coming step, once per step; ``sample_stamp_ns`` = stamp of sample k."""
+    def tick(self, sample_stamp_ns: int, skipped: int = 0) -> Applied:
+        """Decide the coming step, once per step; ``sample_stamp_ns`` = stamp of sample k.
+
+        ``skipped``: whole periods that passed since the previous tick without one (a loop that
+        started late, realtime); each is a missed deadline, as a catch-up step would be, so the
+        held command is never applied more than ``max_missed_commands`` periods after the
+        deadline it met: a tick that would go beyond brakes at once (fault).
+        """
         self.ticks += 1
         on_time = self.command_ready(sample_stamp_ns)
         self._pending = None
         if self._state != RUNNING:
             return Applied(self._zero, True, False, self._state)
-        if on_time:
+        skipped = max(int(skipped), 0)
+        if on_time and not skipped:
             self.consecutive_missed = 0
             return Applied(self._U, False, False, RUNNING)
-        self.commands_missed += 1
-        self.consecutive_missed += 1
+        missed = skipped + (0 if on_time else 1)
+        self.commands_missed += missed
+        self.consecutive_missed = (0 if on_time else self.consecutive_missed) + missed
         if self.consecutive_missed >= self._max_missed:
             self._state = FAULT
+            late = f", {skipped} of them skipped periods of a late tick" if skipped else ""
             self._fault_reason = (
-                f"{self.consecutive_missed} consecutive missed command deadlines "
+                f"{self.consecutive_missed} consecutive missed command deadlines{late} "
                 f"(max_missed_commands = {self._max_missed})"
             )
+            if self.consecutive_missed > self._max_missed:  # the held command is too old
+                return Applied(self._zero, True, True, FAULT)
         return Applied(self._U, False, True, self._state)
 
     def hold(self) -> Applied:

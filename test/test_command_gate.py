@@ -193,6 +193,32 @@ def test_fault_after_exactly_max_missed_consecutive_misses():
     assert g.status()["commands_missed"] == 20
 
 
+def test_skipped_periods_of_a_late_tick_count_as_missed_deadlines():
+    """A tick that comes late (the arm's loop stalled) counts the periods it skipped: the held
+    command is never applied more than max_missed_commands periods after its deadline."""
+    g, s = running_gate(max_missed=20)
+    g.offer(list(NAMES), [3.0, -3.0], stamp_ns=s)
+    a = g.tick(s, skipped=5)  # on time for its sample, but 5 periods late
+    assert a.missed and not a.brake and a.state == RUNNING
+    assert g.status()["consecutive_missed"] == 5 and g.status()["commands_missed"] == 5
+    g.offer(list(NAMES), [1.0, 1.0], stamp_ns=2 * s)
+    assert not g.tick(2 * s).missed and g.status()["consecutive_missed"] == 0
+    # 10 misses, then a tick 9 periods late and missed: 20 in all, the 20th still reuses U
+    for k in range(3, 13):
+        g.tick(k * s)
+    a = g.tick(13 * s, skipped=9)
+    assert a.state == FAULT and not a.brake
+    np.testing.assert_array_equal(a.U, [1.0, 1.0])
+    assert "9 of them skipped" in g.status()["fault_reason"]
+    # beyond max_missed_commands in one late tick: braked at once, the command not applied
+    g, s = running_gate(max_missed=20)
+    g.offer(list(NAMES), [3.0, -3.0], stamp_ns=s)
+    a = g.tick(s, skipped=100)
+    assert a.state == FAULT and a.brake and a.missed
+    np.testing.assert_array_equal(a.U, [0.0, 0.0])
+    assert g.status()["consecutive_missed"] == 100
+
+
 def test_an_on_time_command_resets_the_consecutive_count():
     g, s = running_gate(max_missed=3)
     g.tick(s)

@@ -821,9 +821,9 @@ def test_simulator_sigkill_and_restart_detected_nothing_unsafe_new_task(tmp_path
     task starts on it and the run goes on, recorded."""
     bag = tmp_path / "sim_restart"
     # (a generous deadline budget: a loaded machine's late commands must not fault the arm,
-    # which this test does not look at)
+    # which this test does not look at, nor the 1 s stall, whose skipped periods count)
     arm = ("simulator.mode:=realtime", "simulator.diagnostics_period:=0.1",
-           "simulator.max_missed_commands:=1000")  # fmt: skip
+           "simulator.max_missed_commands:=5000")  # fmt: skip
     w = GraphWatch()
     sup = _start_supervisor(tmp_path, bag, "diagnostics_period:=0.1")
     sim = Proc("simulator", tmp_path, *arm)

@@ -54,9 +54,11 @@ Modes (``simulator.mode``)
     ``realtime``
         One sample every T = N·h of wall time (one plant step with the default N = 1), paced
         to absolute deadlines; a tick that starts more than one period late counts as an
-        overrun and the schedule restarts from it (no burst of catch-up steps). Stamps are the
-        system clock (the ROS clock without sim time), forced strictly increasing.
-        ``use_sim_time`` is ignored.
+        overrun and the schedule restarts from it (no burst of catch-up steps); the whole
+        periods it skipped count as missed command deadlines, so a stall of the loop longer
+        than ``max_missed_commands`` periods latches the fault (brakes) instead of applying a
+        command that old. Stamps are the system clock (the ROS clock without sim time), forced
+        strictly increasing. ``use_sim_time`` is ignored.
     ``lockstep``
         Publishes ``/clock`` = sample time, then the sample; advances from sample k to k + 1
         as soon as the command stamped with sample k has arrived. While ``running``, it also
@@ -496,15 +498,18 @@ class SimulatorNode(Node):
         """The release clock: sim time in lockstep, the loop's monotonic clock in realtime."""
         return self._stamp_ns if self.mode == "lockstep" else time.perf_counter_ns()
 
-    def step(self) -> None:
+    def step(self, skipped: int = 0) -> None:
         """One tick: gate decision, ``publish_every`` plant steps, take sample k + 1.
 
         The tick requires the command of the newest sample released (``publication``); with
         none released since the previous judged tick the held command goes on, not a miss.
+        ``skipped``: whole periods this tick started late (realtime), missed deadlines for the
+        gate.
         """
         with self._lock:
             required = self._queue.judge()
-            applied = self.gate.hold() if required is None else self.gate.tick(required)
+            applied = (self.gate.hold() if required is None
+                       else self.gate.tick(required, skipped))  # fmt: skip
             if self._plant_failed:
                 return
             state = self._state
@@ -648,6 +653,11 @@ class SimulatorNode(Node):
             self.step()
             self.maybe_publish_diagnostics(perf())
 
+    def _skipped(self, t_next: int, now: int) -> int:
+        """Whole periods skipped by a tick that started more than one period late."""
+        late = now - t_next
+        return late // self.period_ns if late > self.period_ns else 0
+
     def _pace(self, t_next: int, now: int) -> int:
         """Deadline after the tick that started at ``now`` (scheduled ``t_next``); statistics."""
         if self._prev_start:
@@ -698,7 +708,7 @@ class SimulatorNode(Node):
             self.release(now)  # what is due goes out before the tick judges it
             if t_next > now:
                 continue
-            self.step()
+            self.step(self._skipped(t_next, now))
             t_next = self._pace(t_next, now)
             self.maybe_publish_diagnostics(now)
 
@@ -722,7 +732,7 @@ class SimulatorNode(Node):
                     self.release(now)  # what is due goes out before the tick judges it
                     if t_next > now:
                         continue
-                    self.step()
+                    self.step(self._skipped(t_next, now))
                     t_next = self._pace(t_next, now)
                     self.maybe_publish_diagnostics(now)
             except BaseException as exc:  # reported by the main thread
