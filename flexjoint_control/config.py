@@ -39,6 +39,17 @@ class ControlParams:
         unit="N",
         gt=0.0,
     )
+    V_limit: float = param(
+        50.0,
+        doc="V (6) above this while the controller node commands: V_limit_action (0: no limit)",
+        ge=0.0,
+    )
+    V_limit_action: str = param(
+        "stop",
+        doc="stop: stop commanding the task (the arm latches its fault and brakes after "
+        "max_missed_commands periods; the supervisor ends the task); report: log, count, go on",
+        choices=("stop", "report"),
+    )
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

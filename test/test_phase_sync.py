@@ -1,5 +1,6 @@
-"""The controller's phase replica kept in step with the supervisor (flexjoint_control.phase_sync),
-without ROS, on the samples of a headless closed loop (10.6 s: a round with every phase).
+"""The controller's phase replica kept in step with the supervisor
+(flexjoint_control.task.phase_sync), without ROS, on the samples of a headless closed loop
+(10.6 s: a round with every phase).
 
 - snapshot → JSON → restore is complete: a machine restored at any transition continues with
   the supervisor's references and transitions bit for bit;
@@ -17,7 +18,9 @@ import numpy as np
 import pytest
 
 from flexjoint_common.sample import Sample
-from flexjoint_control.phase_sync import (
+from flexjoint_control.headless.runner import build_loop, load_run_config
+from flexjoint_control.task.phase_machine import PhaseMachine
+from flexjoint_control.task.phase_sync import (
     CONFIG_FIELDS,
     STATE_FIELDS,
     Announcement,
@@ -25,8 +28,6 @@ from flexjoint_control.phase_sync import (
     restore,
     snapshot,
 )
-from flexjoint_control.runner import build_loop, load_run_config
-from flexjoint_control.supervisor import PhaseMachine
 
 NS = 1_000_000_000
 H_NS = 1_000_000

@@ -71,7 +71,6 @@ import json
 import math
 import sys
 import time
-from collections import deque
 from collections.abc import Sequence
 from typing import Any
 
@@ -112,6 +111,7 @@ from flexjoint_control.nodes.common import (
     run_node,
 )
 from flexjoint_control.task.phase_machine import PhaseMachine
+from flexjoint_control.task.phase_sync import Announcement, Replica
 from flexjoint_control.task.plan import TaskPlan
 
 __all__ = ["NODE_NAME", "ControllerNode", "main"]
@@ -121,6 +121,8 @@ STARTING = "starting"
 WAITING_FOR_ORIGIN = "waiting_for_origin"
 RUNNING = "running"
 STALE = "stale"
+ARM_FAULT = "arm_fault"  # the arm reports a fault: nothing is commanded until a new task
+V_LIMIT = "V_limit"  # V went above control.V_limit (action stop): the task is not commanded
 
 
 def _params() -> list[NodeParam]:
@@ -174,7 +176,11 @@ class ControllerNode(Node):
         self._constraint_list = list(cc.constraints.names)
 
         self._assembler = SampleAssembler()
-        self._machine: PhaseMachine | None = None
+        self._replica: Replica | None = None
+        self._arm_fault = False  # the arm's latest status says fault
+        self._V_stopped = False  # V_limit reached (action stop): this task is not commanded
+        self._V_limit = float(cc.control.V_limit)
+        self._V_stop = cc.control.V_limit_action == "stop"
         self._origin_ns: int | None = None
         self._task: int | None = None
         self._abandoned_task: int | None = None  # its announcements are ignored after a reset
@@ -183,16 +189,15 @@ class ControllerNode(Node):
         self._last_out: tuple[bytes, bytes] | None = None
         self._cmd_matched = False
         self._unsent = False
-        self._ann: deque[tuple[int, int, str, tuple[str, ...]]] = deque()  # supervisor's
-        self._rep: deque[tuple[int, int, str, tuple[str, ...]]] = deque()  # the replica's
+        self._agreed = 0  # phase agreements of the tasks before the current one
         self._last_sample_wall = 0
         self._stale = False
         self.counters: dict[str, int] = dict.fromkeys(
             (
                 "samples", "commands_published", "lyapunov_published", "commands_resent",
                 "samples_before_origin", "malformed", "bad_samples", "core_errors",
-                "non_finite", "phase_agreements", "phase_disagreements", "stale_events",
-                "resets", "tasks",
+                "non_finite", "phase_agreements", "phase_disagreements", "phase_resyncs",
+                "stale_events", "resets", "tasks", "arm_faults", "V_limit_events",
             ),
             0,
         )  # fmt: skip
@@ -218,6 +223,8 @@ class ControllerNode(Node):
             )
         self.create_subscription(String, contract.TASK_PHASE, self._on_task_phase,
                                  task_phase_qos())  # fmt: skip
+        self.create_subscription(DiagnosticArray, contract.DIAGNOSTICS, self._on_diagnostics,
+                                 contract_qos(self.settings[contract.QOS_RELIABILITY_PARAM]))
         self._diag_period_ns = round(self.settings["diagnostics_period"] * NS)
         self._stale_ns = round(self.settings["stale_timeout"] * NS)
         self._restart_gap_ns = round(self.settings["restart_gap"] * NS)
@@ -296,9 +303,8 @@ class ControllerNode(Node):
             return
         self._last_stamp = stamp
         self._last_out = None
-        machine = self._machine
+        replica = self._replica
         law = self.law
-        n_trans = len(machine.transitions)
         try:
             sample = sample_from_fields(
                 js, ms, cs, self._joint_list, self._constraint_list,
@@ -309,7 +315,7 @@ class ControllerNode(Node):
             self._tlog("error", "bad_sample", f"sample ignored: {exc}")
             return
         try:
-            ref = machine.update(sample, lambda r: law.compute(sample, r).V)
+            ref = replica.update(sample, stamp, lambda r: law.compute(sample, r).V)
             cmd = law.compute(sample, ref)
             U = cmd.U.tolist()
             V = float(cmd.V)
@@ -327,6 +333,19 @@ class ControllerNode(Node):
                 f"non-finite command at t = {sample.t:.4f} s (U = {U}, V = {V}): not published"
             )
             return
+        if self._V_limit and V > self._V_limit:
+            self.counters["V_limit_events"] += 1
+            if self._V_stop:
+                self._V_stopped = True
+                self.get_logger().error(
+                    f"V = {V:.3g} > control.V_limit = {self._V_limit:g} at t = {sample.t:.3f} s "
+                    f"(task {self._task}): commanding stopped; the arm brakes after "
+                    "max_missed_commands periods, the supervisor ends the task"
+                )
+                self._reset("V_limit reached")
+                return
+            self._tlog("error", "V_limit", f"V = {V:.3g} > control.V_limit = "
+                       f"{self._V_limit:g} at t = {sample.t:.3f} s (V_limit_action report)")
         out = (command_to_cdr(U, stamp, self.joints), lyapunov_cdr(V))
         self._publish(*out)
         self._last_out = out
@@ -334,11 +353,6 @@ class ControllerNode(Node):
         if not self._cmd_matched:
             self._cmd_matched = self._pub_cmd.get_subscription_count() > 0
             self._unsent = not self._cmd_matched  # resent once the arm is matched (tick)
-        if len(machine.transitions) != n_trans:
-            for ps in machine.transitions[n_trans:]:
-                self._rep.append((stamp, ps.cycle, ps.phase.value, tuple(ps.active)))
-        if self._ann or self._rep:
-            self._reconcile()
 
     def _publish(self, command: bytes, lyapunov: bytes) -> None:
         self._pub_cmd.publish(command)
@@ -353,39 +367,38 @@ class ControllerNode(Node):
             origin = origin_of(data)
             if origin is None:
                 raise ValueError(f"no origin in {msg.data!r}")
-            entry = (
-                int(data.get("stamp_ns", round(float(data["stamp"]) * NS))),
-                int(data["cycle"]), str(data["phase"]), tuple(data["active"]),
-            )  # fmt: skip
+            entry = Announcement.from_message(data)
         except (ValueError, TypeError, KeyError) as exc:
             self._tlog("warn", "task_phase", f"{contract.TASK_PHASE} ignored: {exc}")
             return
         task, origin_ns = origin
         if task == self._abandoned_task:
-            return  # the task the arm's restart ended
+            return  # the task the arm's restart or fault ended
+        if data.get("event") == "end":  # the supervisor ended the task (arm fault, restart)
+            if task == self._task and self._origin_ns is not None:
+                self._reset(f"the supervisor ended task {task} ({data.get('reason', '')})")
+            self._abandoned_task = task
+            return
         if task != self._task or self._origin_ns is None:
             self._start_task(task, origin_ns, entry)
             return
-        self._ann.append(entry)
-        self._reconcile()
+        self._replica.announce(entry)
 
-    def _start_task(self, task: int, origin_ns: int, first: tuple) -> None:
-        if self._machine is not None:
+    def _start_task(self, task: int, origin_ns: int, first: Announcement) -> None:
+        if self._replica is not None:
             self._reset(f"the supervisor started task {task}")
         cc = self.config
         self._task, self._origin_ns = task, origin_ns
         self._abandoned_task = None
-        self._machine = PhaseMachine(self.plan, cc.task, cc.control)
+        self._arm_fault = self._V_stopped = False  # a new task starts on an arm out of fault
+        self._replica = Replica(self.plan, cc.task, cc.control, origin_ns, self._disagree)
         self._last_stamp = -1
         self._last_out = None
-        self._ann.clear()
-        self._rep.clear()
-        if first[0] != origin_ns or first[2] != "free":  # joined after the task's start
-            self._ann.append(first)
-            self.get_logger().warn(
-                f"joined task {task} after its start (phase {first[2]}): the replica starts "
-                "free; disagreements will be reported"
-            )
+        if self._replica.join(first):  # joined after the task's start
+            took = "took the supervisor's state" if self._replica.resyncs else (
+                "the replica starts free; disagreements will be reported")  # fmt: skip
+            self.get_logger().warn(f"joined task {task} after its start (phase {first.key[1]}): "
+                                   f"{took}")  # fmt: skip
         self.counters["tasks"] += 1
         self.get_logger().info(f"task {task}: origin t0 = {origin_ns} ns; commanding")
         if self._armed:
@@ -399,46 +412,47 @@ class ControllerNode(Node):
     def _reset(self, why: str) -> None:
         self.counters["resets"] += 1
         self.get_logger().warn(f"{why}: phase replica reset; waiting for a new task origin")
+        if self._replica is not None:
+            self._agreed += self._replica.agreements
+            self.counters["phase_resyncs"] += self._replica.resyncs
         self._abandoned_task = self._task
         self._task = None
         self._origin_ns = None
-        self._machine = None
+        self._replica = None
         self._last_stamp = -1
         self._last_out = None
-        self._ann.clear()
-        self._rep.clear()
         self._assembler.clear()
-
-    def _reconcile(self) -> None:
-        """Pair the supervisor's announcements with the replica's transitions, in stamp order."""
-        ann, rep = self._ann, self._rep
-        while ann and (rep or ann[0][0] <= self._last_stamp):
-            a = ann[0]
-            r = rep[0] if rep else None
-            if r is not None and a[0] == r[0]:
-                ann.popleft()
-                rep.popleft()
-                if a == r:
-                    self.counters["phase_agreements"] += 1
-                    continue
-                self._disagree(f"supervisor {a[1:]} vs replica {r[1:]} at {a[0]} ns")
-            elif r is None or a[0] < r[0]:
-                ann.popleft()
-                self._disagree(f"supervisor changed to {a[1:]} at {a[0]} ns, the replica did not")
-            else:
-                rep.popleft()
-                self._disagree(f"replica changed to {r[1:]} at {r[0]} ns, the supervisor did not")
 
     def _disagree(self, what: str) -> None:
         self.counters["phase_disagreements"] += 1
-        self._tlog("warn", "disagreement", f"task phase disagreement: {what}")
+        self._tlog("warn", "disagreement", f"task phase disagreement (the replica takes the "
+                   f"supervisor's state): {what}")  # fmt: skip
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        """The arm's fault stops the commands of the running task (a fault reported with a
+        stamp not after the task's origin is from before it); a new task starts on the
+        supervisor's word once the arm is reset."""
+        for st in msg.status:
+            if not contract.is_arm_status(st.name):
+                continue
+            state = next((kv.value for kv in st.values if kv.key == "state"), "")
+            fault = state == contract.FAULT
+            if fault and not self._arm_fault:
+                self.counters["arm_faults"] += 1
+            self._arm_fault = fault
+            stamp = msg.header.stamp.sec * NS + msg.header.stamp.nanosec
+            if fault and self._origin_ns is not None and stamp > self._origin_ns:
+                reason = next((kv.value for kv in st.values if kv.key == "fault_reason"), "")
+                self._reset(f"the arm is in fault ({reason}): commanding stopped")
 
     # -- housekeeping (between events) ------------------------------------------------------------
     def state(self) -> str:
         if not self._armed:
             return STARTING
         if self._origin_ns is None:
-            return WAITING_FOR_ORIGIN
+            if self._V_stopped:
+                return V_LIMIT
+            return ARM_FAULT if self._arm_fault else WAITING_FOR_ORIGIN
         return STALE if self._stale else RUNNING
 
     def status(self) -> dict[str, Any]:
@@ -447,11 +461,16 @@ class ControllerNode(Node):
             "law": self.law_name,
             "task": -1 if self._task is None else self._task,
             "origin_ns": -1 if self._origin_ns is None else self._origin_ns,
-            "phase": "" if self._machine is None else self._machine.phase.value,
+            "phase": "" if self._replica is None else self._replica.machine.phase.value,
             "last_command_stamp_ns": self.last_command_stamp_ns,
             "incomplete_samples_dropped": self._assembler.dropped_incomplete,
         }
         out.update(self.counters)
+        if self._replica is not None:
+            out["phase_agreements"] = self._agreed + self._replica.agreements
+            out["phase_resyncs"] += self._replica.resyncs
+        else:
+            out["phase_agreements"] = self._agreed
         out.update(self._timing)
         return out
 
@@ -505,7 +524,7 @@ class ControllerNode(Node):
                 self.counters["commands_resent"] += 1
         if now >= self._next_diag:
             period = self._diag_period_ns
-            if state == WAITING_FOR_ORIGIN:  # the supervisor waits for this status: say it often
+            if state in (WAITING_FOR_ORIGIN, ARM_FAULT, V_LIMIT):  # the supervisor waits for it
                 period = min(period, NS // 10)
             self._next_diag = now + period
             if self._n_times:

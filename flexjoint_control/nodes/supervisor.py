@@ -103,6 +103,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
 from visualization_msgs.msg import MarkerArray
+from std_srvs.srv import Trigger
 
 import flexjoint_bag as bagmod
 from flexjoint_common import contract
@@ -141,6 +142,7 @@ from flexjoint_control.nodes.common import (
     string,
 )
 from flexjoint_control.task.phase_machine import PhaseMachine
+from flexjoint_control.task.phase_sync import snapshot
 from flexjoint_control.task.plan import TaskPlan
 
 __all__ = ["NODE_NAME", "SupervisorNode", "main"]
@@ -204,7 +206,12 @@ def _params() -> list[NodeParam]:
                   integer("max_bag_size", ge=0)),
         NodeParam("max_bag_duration", 0.0, "split the bag into files of this span, 0: one [s]",
                   number("max_bag_duration", ge=0.0)),
+        NodeParam("auto_reset", 0, "arm faults this node resets itself (reset_fault), at most",
+                  integer("auto_reset", ge=0)),
+        NodeParam("auto_reset_delay", 0.5, "time in fault before an automatic reset [s]",
+                  number("auto_reset_delay", ge=0.0)),
     ]  # fmt: skip
+
 
 
 def _default_bag() -> Path:
@@ -280,8 +287,16 @@ class SupervisorNode(Node):
         self.published = dict.fromkeys(_OWN, 0)
         self.counters = dict.fromkeys(
             ("samples", "samples_processed", "malformed", "bad_samples", "core_errors",
-             "tasks", "write_errors", "stale_events", "arm_restarts", "arm_faults"), 0,
+             "tasks", "write_errors", "stale_events", "arm_restarts", "arm_faults",
+             "auto_resets"), 0,
         )  # fmt: skip
+        self._last_fields: tuple[JointStateFields, ...] | None = None  # latest complete sample
+        self._arm_state = ""  # the arm's latest diagnostics state ("" before any)
+        self._arm_stamp = -1  # ... and that message's stamp
+        self._jump_at: int | None = None  # a braked jump ended it: fault or restart, as the
+        #                                   arm's next status (stamped >= this) tells
+        self._fault_wall = 0  # perf_counter_ns when the arm's fault was first seen
+        self._reset_pending = False
         self._stale_ns = round(s["stale_timeout"] * NS)
         self._restart_gap_ns = round(s["restart_gap"] * NS)
         self._last_sample_wall = 0  # perf_counter_ns of the latest complete sample
@@ -297,6 +312,9 @@ class SupervisorNode(Node):
         self._pub_phase = self.create_publisher(String, contract.TASK_PHASE, task_phase_qos())
         self._pub_diag = self.create_publisher(DiagnosticArray, contract.DIAGNOSTICS, qos)
         self._diag_msg = DiagnosticsMessage(name=NODE_NAME, hardware_id="flexjoint_control")
+        self._reset_client = (
+            self.create_client(Trigger, contract.RESET_FAULT) if s["auto_reset"] else None
+        )
         depth = s["recorder_depth"]
         self._subs: dict[str, Any] = {}
         for topic, type_name in _RECORDED.items():
@@ -428,6 +446,29 @@ class SupervisorNode(Node):
                     and self.last_status.get(key, {}).get("state") != contract.FAULT):
                 self.counters["arm_faults"] += 1  # bring-up's exit status says so
             self.last_status[key] = values
+            if key == contract.ARM_DIAGNOSTIC_NAME:
+                self._on_arm_status(values, msg.header.stamp.sec * NS + msg.header.stamp.nanosec)
+
+    def _on_arm_status(self, values: dict[str, str], stamp: int) -> None:
+        """The arm's state: a fault ends the running task (a new one starts once the arm is
+        reset); after a braked stamp jump, the arm's next status says fault or restart."""
+        state = values.get("state", "")
+        if state == contract.FAULT and self._arm_state != contract.FAULT:
+            self._fault_wall = time.perf_counter_ns()
+        self._arm_state, self._arm_stamp = state, stamp
+        if self._jump_at is not None and stamp >= self._jump_at:
+            self._jump_at = None
+            if state == contract.FAULT:
+                self.get_logger().warn(
+                    f"the stamp jump was an arm fault ({values.get('fault_reason', '')}), not a "
+                    f"restart: task {self._task + 1} starts once the arm is reset"
+                )
+            else:
+                self.counters["arm_restarts"] += 1
+                self.get_logger().warn(f"the arm restarted ({state}): a new task starts")
+            self._next_diag = 0
+        elif state == contract.FAULT and self._origin_ns is not None and self._end_stamp is None:
+            self._end_task(f"arm fault: {values.get('fault_reason', '')}")
 
     # -- the task -----------------------------------------------------------------------------
     def _on_state(self, slot: int, data: bytes) -> None:
@@ -453,8 +494,9 @@ class SupervisorNode(Node):
         if stamp <= self._last_stamp:
             if stamp == self._last_stamp:
                 return  # re-published (lockstep, the arm waiting): recorded, not processed
-            self._restarted(f"sample stamps went backwards ({stamp} ns after "
-                            f"{self._last_stamp} ns)")  # fmt: skip
+            self.counters["arm_restarts"] += 1
+            self._end_task(f"sample stamps went backwards ({stamp} ns after "
+                           f"{self._last_stamp} ns): the arm restarted")  # fmt: skip
         elif (
             self._origin_ns is not None
             and self._end_stamp is None
@@ -462,7 +504,10 @@ class SupervisorNode(Node):
         ):  # realtime stamps are the system clock: a restarted arm's jump forward ...
             jump = f"sample stamps jumped {(stamp - self._last_stamp) / 1e6:.0f} ms forward"
             if not fields[1].effort.any():  # ... onto a braked arm (motor effort 0): waiting
-                self._restarted(f"{jump} (> restart_gap) and the arm is braked")
+                # (restarted, or faulted by the stall: the arm's next status tells which)
+                self._jump_at = stamp
+                self._end_task(f"{jump} (> restart_gap) and the arm is braked: it restarted "
+                               "or faulted")  # fmt: skip
             else:  # still commanded: the arm or this node stalled, samples are missing
                 self._tlog(
                     "warn", "stall",
@@ -470,6 +515,7 @@ class SupervisorNode(Node):
                     "stalled; the task goes on"
                 )
         self._last_stamp = stamp
+        self._last_fields = fields
         if self._origin_ns is None:
             if self._latest is None:
                 self.get_logger().info(
@@ -483,19 +529,40 @@ class SupervisorNode(Node):
         if self._end_stamp is None:
             self._process(fields)
 
-    def _restarted(self, why: str) -> None:
-        """The arm restarted (or its states stopped that long): the task ends, a new one starts
-        (with a new origin) as soon as a controller is ready, at once if it is."""
-        self.counters["arm_restarts"] += 1
-        self.get_logger().warn(f"{why}: the arm restarted; task {self._task} ends, a new task "
-                               "starts")  # fmt: skip
+    def _end_task(self, why: str) -> None:
+        """The task ends (the arm faulted or restarted): a ``task_phase`` message says so
+        (``"event": "end"``, ``reason``); a new task, with a new origin, starts from the arm's
+        latest sample once the arm is out of fault and a controller is ready."""
+        if self._origin_ns is None:
+            return
+        self.get_logger().warn(f"{why}: task {self._task} ends; a new task starts once the arm "
+                               "is ready")  # fmt: skip
+        machine = self._machine
+        if machine is not None:
+            end = machine.state((self._last_stamp - self._origin_ns) / NS)
+            d = phase_message(end, max(self._last_stamp, self._origin_ns), self._origin_ns,
+                              self._task)  # fmt: skip
+            d["event"], d["reason"] = "end", why
+            self.transitions.append(d)
+            self._pub_phase.publish(task_phase_cdr(d))
+            self.published[contract.TASK_PHASE] += 1
         self._machine = None
         self._origin_ns = None
+        self._latest = self._last_fields  # where the arm is: the next task's origin
         self._assembler.clear()  # incomplete samples of the old run
+        self._next_diag = 0
+
+    def _arm_ready(self) -> bool:
+        """The arm may start a task: not in fault, and after a braked stamp jump its next
+        status has told a fault from a restart."""
+        return self._arm_state != contract.FAULT and self._jump_at is None
 
     def _can_start(self) -> bool:
-        """A controller is ready: it said so in its diagnostics (``controller`` status no longer
-        ``starting``) and its motor_command publisher is matched."""
+        """The arm is not in fault (:meth:`_arm_ready`) and a controller is ready: it said so
+        in its diagnostics (``controller`` status no longer ``starting``) and its
+        motor_command publisher is matched."""
+        if not self._arm_ready():
+            return False
         if not self.settings["wait_for_controller"]:
             return True
         state = self.last_status.get(CONTROLLER_STATUS, {}).get("state", "starting")
@@ -518,7 +585,8 @@ class SupervisorNode(Node):
     def _publish_phase(self, state: Any, stamp_ns: int) -> None:
         d = phase_message(state, stamp_ns, self._origin_ns, self._task)
         self.transitions.append(d)
-        self._pub_phase.publish(task_phase_cdr(d))
+        # with the machine's whole state: the controller's replica takes it when they part
+        self._pub_phase.publish(task_phase_cdr(dict(d, machine=snapshot(self._machine))))
         self.published[contract.TASK_PHASE] += 1
 
     def _process(self, fields: tuple[JointStateFields, ...]) -> None:
@@ -581,6 +649,8 @@ class SupervisorNode(Node):
             return "draining"
         if self._origin_ns is not None:
             return "arm_stale" if self._stale else "recording"
+        if not self._arm_ready():
+            return "arm_fault"
         return "waiting_for_controller" if self._latest is not None else "waiting_for_arm"
 
     def status(self) -> dict[str, Any]:
@@ -589,6 +659,7 @@ class SupervisorNode(Node):
             "task": self._task,
             "origin_ns": -1 if self._origin_ns is None else self._origin_ns,
             "phase": "" if self._machine is None else self._machine.phase.value,
+            "arm_state": self._arm_state,
             "task_time": (
                 (self._last_stamp - self._origin_ns) / NS if self._origin_ns is not None else 0.0
             ),
@@ -608,6 +679,8 @@ class SupervisorNode(Node):
             self._lost_events.poll()
         if self._origin_ns is None and self._latest is not None and self._can_start():
             self._start(self._latest)
+        if self._reset_client is not None and self._arm_state == contract.FAULT:
+            self._auto_reset(now)
         if self._end_stamp is not None and (self._drained() or now >= self._drain_deadline):
             self._finished = True
             return False
@@ -629,6 +702,34 @@ class SupervisorNode(Node):
             self._next_diag = now + self._diag_period_ns
             self._pub_diag.publish(self._diag_msg.fill(self.status(), max(self._last_stamp, 0)))
         return True
+
+    def _auto_reset(self, now: int) -> None:
+        """``auto_reset``: call reset_fault (at most that many times in all) once the arm has
+        been in fault ``auto_reset_delay`` and the controller no longer commands a task."""
+        if self._reset_pending or self.counters["auto_resets"] >= self.settings["auto_reset"]:
+            return
+        if now - self._fault_wall < round(self.settings["auto_reset_delay"] * NS):
+            return
+        ctl = self.last_status.get(CONTROLLER_STATUS, {}).get("state", "")
+        if ctl == "running" or not self._reset_client.service_is_ready():
+            return  # the controller has not let go of the faulted task yet
+        self._reset_pending = True
+        self.counters["auto_resets"] += 1
+        n, limit = self.counters["auto_resets"], self.settings["auto_reset"]
+        self.get_logger().warn(f"arm in fault: calling {contract.RESET_FAULT} (automatic reset "
+                               f"{n} of at most {limit})")  # fmt: skip
+
+        def done(future: Any) -> None:
+            self._reset_pending = False
+            try:
+                res = future.result()
+            except Exception as exc:  # the service went away
+                self.get_logger().error(f"{contract.RESET_FAULT} failed: {exc}")
+                return
+            log = self.get_logger().info if res.success else self.get_logger().error
+            log(f"{contract.RESET_FAULT}: {res.message}")
+
+        self._reset_client.call_async(Trigger.Request()).add_done_callback(done)
 
     def run(self) -> int:
         gc.collect()

@@ -1,6 +1,6 @@
 """The controller's replica of the supervisor's phase machine, kept in step by ``task_phase``.
 
-Both nodes run the same deterministic :class:`~.supervisor.PhaseMachine` on the same samples, so
+Both nodes run the same deterministic :class:`~.phase_machine.PhaseMachine` on the same samples, so
 they normally switch on the same sample. They part when the controller misses samples (it
 answers the newest one when it falls behind), joins a task late, or sees a sample the supervisor
 lost. Each ``task_phase`` message therefore carries the supervisor's whole machine state after
@@ -21,12 +21,11 @@ from typing import Any
 import numpy as np
 
 from flexjoint_common.sample import Sample
-
-from .blends import Blend7
-from .config import ControlParams, TaskParams
-from .reference import Phase, Reference
-from .supervisor import CycleRecord, DetachRecord, PhaseMachine, _Segment
-from .task import TaskPlan
+from flexjoint_control.config import ControlParams, TaskParams
+from flexjoint_control.law.signals import Phase, Reference
+from flexjoint_control.task.blends import Blend7
+from flexjoint_control.task.phase_machine import CycleRecord, DetachRecord, PhaseMachine, _Segment
+from flexjoint_control.task.plan import TaskPlan
 
 __all__ = ["Announcement", "Replica", "restore", "snapshot"]
 
