@@ -37,8 +37,8 @@
       gamma_2: 1.0
       K_f: 0.5                        # reference implementation's value
       nu_p: [10.0, 10.0]              # desired contact forces (12) [N]: floor, wall
-      V_limit: 50.0                   # controller node: V (6) above this -> V_limit_action (0: off)
-      V_limit_action: stop            # stop commanding (the arm faults, brakes) | report
+      V_rise_limit: 50.0              # controller node: V (6) risen this much above V(t0) -> action
+      V_rise_action: stop             # stop commanding (the arm faults, brakes) | report
     task:
       circle:                         # NOTES 1: radius 0.5 m, centre (0.7, 0), 10 s, CCW from (0.7, 0.5)
         center: [0.7, 0.0]

@@ -39,12 +39,14 @@ class ControlParams:
         unit="N",
         gt=0.0,
     )
-    V_limit: float = param(
+    V_rise_limit: float = param(
         50.0,
-        doc="V (6) above this while the controller node commands: V_limit_action (0: no limit)",
+        doc="V (6) risen by more than this above its value at the task's first sample, in the "
+        "controller node (a divergence: V is non-increasing but for small switching jumps): "
+        "V_rise_action (0: no limit)",
         ge=0.0,
     )
-    V_limit_action: str = param(
+    V_rise_action: str = param(
         "stop",
         doc="stop: stop commanding the task (the arm latches its fault and brakes after "
         "max_missed_commands periods; the supervisor ends the task); report: log, count, go on",

@@ -126,6 +126,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--start-timeout", type=float, default=START_TIMEOUT,
                    help="the task must start (an arm sample and a ready controller) within this "
                    f"many seconds of the controller's start ({START_TIMEOUT:g})")
+    p.add_argument("--auto-reset", type=int, default=0, metavar="N",
+                   help="after an arm fault, reset it (reset_fault) and start a new task from "
+                   "where the arm is, at most N times (default 0)")
     p.add_argument("--priority", type=int, default=None,
                    help="realtime: SCHED_FIFO priority of the simulator and controller "
                    f"processes (default {REALTIME_PRIORITY} if allowed; 0: normal scheduling); "
@@ -284,6 +287,7 @@ def bringup(
     timeout: float | None = None,
     priority: int | None = None,
     start_timeout: float = START_TIMEOUT,
+    auto_reset: int = 0,
     extra_params: dict[str, list[str]] | None = None,
     launch: Path | None = None,
     namespace: str = "",
@@ -294,6 +298,8 @@ def bringup(
     ``priority``: SCHED_FIFO priority of the simulator and controller processes (None: 50 in
     realtime when the configuration or ``mode`` says realtime, if the OS allows it; 0 never);
     the supervisor's is ``RECORDER_PRIORITY_OFFSET`` lower (at least 1), 0 when ``priority`` is.
+    ``auto_reset``: the supervisor resets an arm fault itself, at most this many times (its
+    ``auto_reset`` parameter).
     ``extra_params`` maps a node name to further ``-p`` parameters. ``launch``: the launch
     file (default by ``arm``, :data:`LAUNCH_FILES`), whose arguments get ``config``, the mode,
     ``bag``, ``duration`` and ``namespace``.
@@ -342,6 +348,8 @@ def bringup(
         priority = REALTIME_PRIORITY if _mode_of(config, mode) == "realtime" else 0
     if not 0 <= priority <= 99:
         raise ConfigError("--priority", f"must be in 0..99, got {priority}")
+    if auto_reset < 0:
+        raise ConfigError("--auto-reset", f"must be >= 0, got {auto_reset}")
 
     launcher = _Launcher(specs, env, log_dir)
     fd, ready = tempfile.mkstemp(prefix="flexjoint_ready_", suffix=".json")
@@ -358,7 +366,8 @@ def bringup(
         try:
             sup_priority = max(priority - RECORDER_PRIORITY_OFFSET, 1) if priority > 0 else 0
             sup = launcher.start_node("supervisor", [
-                f"ready_file:={ready}", *law_param, *extra.get("supervisor", [])],
+                f"ready_file:={ready}", *law_param, f"auto_reset:={int(auto_reset)}",
+                *extra.get("supervisor", [])],
                 sup_priority)  # fmt: skip
             deadline = time.monotonic() + READY_TIMEOUT
             while not os.path.exists(ready) and outcome is None:
@@ -560,7 +569,7 @@ def run(args: argparse.Namespace) -> int:
         config, duration=args.duration, bag=args.bag, mode=args.mode, law=args.controller,
         arm=args.arm, domain_id=args.domain_id, discovery_range=args.discovery_range,
         timeout=args.timeout, priority=args.priority, start_timeout=args.start_timeout,
-        launch=args.launch, namespace=args.namespace, out=sys.stdout,
+        launch=args.launch, namespace=args.namespace, auto_reset=args.auto_reset, out=sys.stdout,
         extra_params={"supervisor": supervisor_params(args)},
     )  # fmt: skip
     print_summary(res)

@@ -122,7 +122,7 @@ WAITING_FOR_ORIGIN = "waiting_for_origin"
 RUNNING = "running"
 STALE = "stale"
 ARM_FAULT = "arm_fault"  # the arm reports a fault: nothing is commanded until a new task
-V_LIMIT = "V_limit"  # V went above control.V_limit (action stop): the task is not commanded
+V_LIMIT = "V_rise_limit"  # V rose by control.V_rise_limit (action stop): task not commanded
 
 
 def _params() -> list[NodeParam]:
@@ -178,9 +178,10 @@ class ControllerNode(Node):
         self._assembler = SampleAssembler()
         self._replica: Replica | None = None
         self._arm_fault = False  # the arm's latest status says fault
-        self._V_stopped = False  # V_limit reached (action stop): this task is not commanded
-        self._V_limit = float(cc.control.V_limit)
-        self._V_stop = cc.control.V_limit_action == "stop"
+        self._V_stopped = False  # V_rise_limit reached (action stop): this task not commanded
+        self._V_limit = float(cc.control.V_rise_limit)
+        self._V_start: float | None = None  # V at the task's first commanded sample
+        self._V_stop = cc.control.V_rise_action == "stop"
         self._origin_ns: int | None = None
         self._task: int | None = None
         self._abandoned_task: int | None = None  # its announcements are ignored after a reset
@@ -197,7 +198,7 @@ class ControllerNode(Node):
                 "samples", "commands_published", "lyapunov_published", "commands_resent",
                 "samples_before_origin", "malformed", "bad_samples", "core_errors",
                 "non_finite", "phase_agreements", "phase_disagreements", "phase_resyncs",
-                "stale_events", "resets", "tasks", "arm_faults", "V_limit_events",
+                "stale_events", "resets", "tasks", "arm_faults", "V_rise_events",
             ),
             0,
         )  # fmt: skip
@@ -333,19 +334,22 @@ class ControllerNode(Node):
                 f"non-finite command at t = {sample.t:.4f} s (U = {U}, V = {V}): not published"
             )
             return
-        if self._V_limit and V > self._V_limit:
-            self.counters["V_limit_events"] += 1
+        if self._V_start is None:
+            self._V_start = V
+        if self._V_limit and V > self._V_start + self._V_limit:
+            self.counters["V_rise_events"] += 1
+            what = (f"V = {V:.3g} rose by more than control.V_rise_limit = {self._V_limit:g} "
+                    f"above its start {self._V_start:.3g} (t = {sample.t:.3f} s, task "
+                    f"{self._task})")  # fmt: skip
             if self._V_stop:
                 self._V_stopped = True
                 self.get_logger().error(
-                    f"V = {V:.3g} > control.V_limit = {self._V_limit:g} at t = {sample.t:.3f} s "
-                    f"(task {self._task}): commanding stopped; the arm brakes after "
-                    "max_missed_commands periods, the supervisor ends the task"
+                    f"{what}: commanding stopped; the arm brakes after max_missed_commands "
+                    "periods, its fault ends the task"
                 )
-                self._reset("V_limit reached")
+                self._reset("V_rise_limit reached")
                 return
-            self._tlog("error", "V_limit", f"V = {V:.3g} > control.V_limit = "
-                       f"{self._V_limit:g} at t = {sample.t:.3f} s (V_limit_action report)")
+            self._tlog("error", "V_rise_limit", f"{what} (V_rise_action report)")
         out = (command_to_cdr(U, stamp, self.joints), lyapunov_cdr(V))
         self._publish(*out)
         self._last_out = out
@@ -391,6 +395,7 @@ class ControllerNode(Node):
         self._task, self._origin_ns = task, origin_ns
         self._abandoned_task = None
         self._arm_fault = self._V_stopped = False  # a new task starts on an arm out of fault
+        self._V_start = None
         self._replica = Replica(self.plan, cc.task, cc.control, origin_ns, self._disagree)
         self._last_stamp = -1
         self._last_out = None
