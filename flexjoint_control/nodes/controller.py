@@ -45,7 +45,13 @@ Per sample
     (same code, same samples → same decisions, V(τ₀) from the same law) and the law of
     ``control.law``, without any round trip to the supervisor. ``task_phase`` announcements are
     compared with the replica's transitions (sample stamp, cycle, phase, active); a
-    disagreement is logged and counted.
+    disagreement (lost samples, a late start) is logged and counted, and the replica takes the
+    supervisor's machine state, which every announcement carries
+    (:mod:`flexjoint_control.phase_sync`): no disagreement outlives the supervisor's next
+    message. V (6) risen more than ``control.V_rise_limit`` above its value at the task's first
+    sample (a divergence) is logged and counted; with ``control.V_rise_action: stop`` nothing
+    more is commanded in that task (state ``V_rise_limit``): the arm latches its fault after
+    ``max_missed_commands`` periods and brakes, and the supervisor ends the task.
 
 Bad input never stops the node: undecodable messages, samples whose names do not match the
 configuration, core errors and non-finite commands publish nothing (logged, counted). A sample
@@ -58,10 +64,12 @@ restarted: lockstep) or jumping forward by more than ``restart_gap`` onto a brak
 clock, and waits) reset the replica: that sample and later ones are not answered with the old
 task's reference; the controller waits for the supervisor's next task (a new ``task`` id), which
 the supervisor starts on the same samples. A jump onto an arm still running (a stall of the arm
-or of this node) is only reported. (If this node stalls so long that the arm faults, it resets
-too and waits for a new task, which the supervisor does not start: nothing is commanded
-until the nodes are restarted.) The node imports nothing from flexjoint_sim: it
-runs unchanged against a hardware driver.
+or of this node) is only reported. The arm's ``diagnostics`` state ``fault`` (status ``arm`` or
+``<node>: arm``, stamped after the task's origin) stops the commands at once (state
+``arm_fault``), as a ``task_phase`` ``"event": "end"`` of the task does: nothing is published
+into a faulted arm; once it is reset, the supervisor starts a new task and the controller
+follows it. The node imports nothing from flexjoint_sim: it runs unchanged against a hardware
+driver.
 """
 
 from __future__ import annotations

@@ -34,7 +34,10 @@ Configuration
     ``stale_timeout`` (s, 0.1: no complete arm sample for this long while recording is
     reported: a warning, state ``arm_stale`` in its diagnostics, counter ``stale_events``;
     recording goes on; the controller, which must stop commanding, uses 10 ms),
-    ``restart_gap`` (s, 0.5: see Task).
+    ``restart_gap`` (s, 0.5: see Task), ``auto_reset`` (integer, 0: arm faults this node
+    resets itself by calling ``reset_fault``, at most this many in all; ``flexjoint bringup
+    --auto-reset N``), ``auto_reset_delay`` (s, 0.5: in fault this long, and the controller no
+    longer ``running``, before it does).
     Messages the middleware reports lost (its message-lost event, polled every 0.1 s from a wait
     set of the node's own between callbacks, never through the events executor: a deadlock of
     rmw_fastrtps, :mod:`flexjoint_common.ros.events`) are counted per topic
@@ -77,7 +80,18 @@ Task
     starts with that sample (new origin, ``task`` + 1), as soon as a controller is ready; the
     controller, which sees the same samples, waits for it. A jump onto an arm still running (a
     stall of the arm or of this node) is only reported. A sample re-published with the same
-    stamp is recorded but not processed again. The bag holds every task. The node imports
+    stamp is recorded but not processed again. The bag holds every task.
+
+    Faults: the arm's diagnostics state ``fault`` (status ``arm`` or ``<node>: arm``) ends the
+    running task (counter ``faults``), and so does a braked stamp jump, which the arm's next
+    status (stamped at or after the jump) then counts as a fault or as a restart. The end is a
+    ``task_phase`` message of the task with ``"event": "end"`` and ``reason``. No task starts
+    while the arm is in fault; once it is reset (an operator calls ``reset_fault``, or this
+    node with ``auto_reset``), task + 1 starts from the arm's latest sample, wherever the arm
+    stopped: a new origin, the phase machine from its start (free phase: the law brings the
+    arm onto the nominal, as at start-up). Every ``task_phase`` message carries the phase
+    machine's state after its sample (key ``machine``, :func:`~flexjoint_control.phase_sync
+    .snapshot`), which the controller's replica takes when they disagree. The node imports
     nothing from flexjoint_sim.
 """
 
