@@ -49,8 +49,8 @@ def test_two_busy_processes_beside_a_realtime_run_no_divergence(tmp_path, ros_do
             p.wait()
     reader = BagReader(tmp_path / "load")
     assert reader.complete, reader.problem
-    origin = res.summary["origin_ns"]
-    assert res.summary["task"] == 1 and origin is not None, res.summary.get("transitions")
+    assert res.summary["task"] == 1, res.summary.get("transitions")
+    origin = res.summary["transitions"][0]["origin_ns"]  # (None in the summary once it ended)
 
     arm = []
     for m in reader.messages(["diagnostics"]):
