@@ -25,8 +25,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flexjoint_control.bag import BagReader
-from flexjoint_control.bringup import bringup
+from flexjoint_bag import BagReader
+from flexjoint_tools.bringup import bringup
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "config" / "paper.yaml"

@@ -1,6 +1,6 @@
 """Recovery from an arm fault, end to end over DDS (issue 11): real nodes, realtime, recorded.
 
-``flexjoint bringup --auto-reset 2`` (the :func:`~flexjoint_control.bringup.bringup` API), in
+``flexjoint bringup --auto-reset 2`` (the :func:`~flexjoint_tools.bringup.bringup` API), in
 lockstep with ``lockstep_timeout`` 50 ms: the controller is stopped (SIGSTOP, 1.5 s: more than
 max_missed_commands = 20 timeouts) in the first constrained phase, so the arm latches its fault
 and brakes. Then:
@@ -32,10 +32,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from flexjoint_bag import BagReader
 from flexjoint_common.model import build_model
-from flexjoint_control.bag import BagReader
-from flexjoint_control.bringup import bringup
 from flexjoint_control.config import load_control_config
+from flexjoint_tools.bringup import bringup
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "config" / "paper.yaml"

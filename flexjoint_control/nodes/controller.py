@@ -47,7 +47,7 @@ Per sample
     compared with the replica's transitions (sample stamp, cycle, phase, active); a
     disagreement (lost samples, a late start) is logged and counted, and the replica takes the
     supervisor's machine state, which every announcement carries
-    (:mod:`flexjoint_control.phase_sync`): no disagreement outlives the supervisor's next
+    (:mod:`flexjoint_control.task.phase_sync`): no disagreement outlives the supervisor's next
     message. V (6) risen more than ``control.V_rise_limit`` above its value at the task's first
     sample (a divergence) is logged and counted; with ``control.V_rise_action: stop`` nothing
     more is commanded in that task (state ``V_rise_limit``): the arm latches its fault after

@@ -90,7 +90,7 @@ Task
     node with ``auto_reset``), task + 1 starts from the arm's latest sample, wherever the arm
     stopped: a new origin, the phase machine from its start (free phase: the law brings the
     arm onto the nominal, as at start-up). Every ``task_phase`` message carries the phase
-    machine's state after its sample (key ``machine``, :func:`~flexjoint_control.phase_sync
+    machine's state after its sample (key ``machine``, :func:`~flexjoint_control.task.phase_sync
     .snapshot`), which the controller's replica takes when they disagree. The node imports
     nothing from flexjoint_sim.
 """
