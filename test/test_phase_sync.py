@@ -6,7 +6,8 @@
   the supervisor's references and transitions bit for bit;
 - a Replica that loses samples (every fifth, and the samples of the transitions themselves)
   disagrees, and after each of the supervisor's announcements its state is the supervisor's;
-- a Replica that joins late takes the announced state at once; without losses nothing differs.
+- a Replica that joins late takes the announced state at once; without losses nothing differs;
+- a Replica that saw every sample keeps its own decisions when the supervisor lost samples.
 """
 
 from __future__ import annotations
@@ -87,10 +88,11 @@ def test_a_restored_machine_continues_bit_for_bit(run):
         assert [(p.cycle, p.phase.value, tuple(p.active)) for p in m.transitions] == later
 
 
-def _follow(run, drop) -> tuple[Replica, list[tuple[int, dict, dict]]]:
+def _follow(run, drop, announcements=None) -> tuple[Replica, list[tuple[int, dict, dict]]]:
     """A Replica on the samples but those ``drop(k)`` says, each announcement delivered once the
     replica has seen a sample stamped at or after it; (replica, [(k, its state, supervisor's)])."""
-    samples, _, announcements, loop = run
+    samples, _, run_announcements, loop = run
+    announcements = run_announcements if announcements is None else announcements
     cc = loop.cfg.control
     texts: list[str] = []
     r = Replica(loop.machine.plan, cc.task, cc.control, 0, texts.append)
@@ -141,3 +143,24 @@ def test_late_join_takes_the_announced_state(run):
     with pytest.raises(ValueError, match="out of range"):
         restore(r2.machine, bad)
     assert r2.machine.phase.value == "free"  # unchanged
+
+
+def test_a_replica_that_saw_every_sample_keeps_its_state_when_the_supervisor_lost_some(run):
+    samples, _, announcements, loop = run
+    sup = _fresh(loop)  # a supervisor that lost the samples of every transition but one
+    lost = {k for k, _ in announcements[1:]} | {k + 1 for k, _ in announcements[1:]}
+    theirs = []
+    for k, s in enumerate(samples):
+        if k in lost:
+            continue
+        n = len(sup.transitions)
+        sup.update(s, _V_of(loop, s))
+        state = json.loads(json.dumps(snapshot(sup)))
+        for ps in sup.transitions[n:]:
+            theirs.append((k, Announcement(k * H_NS, (ps.cycle, ps.phase.value,
+                                                      tuple(ps.active)), state)))  # fmt: skip
+    assert [a.stamp_ns for _, a in theirs] != [a.stamp_ns for _, a in announcements]
+    r, _ = _follow(run, lambda k: False, theirs)
+    assert r.disagreements > 0 and r.resyncs == 0 and not r.lost
+    mine = [(p.cycle, p.phase.value, tuple(p.active)) for p in r.machine.transitions]
+    assert mine == [a.key for _, a in announcements]  # its own, complete-sample decisions

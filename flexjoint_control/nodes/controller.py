@@ -45,13 +45,13 @@ Per sample
     (same code, same samples → same decisions, V(τ₀) from the same law) and the law of
     ``control.law``, without any round trip to the supervisor. ``task_phase`` announcements are
     compared with the replica's transitions (sample stamp, cycle, phase, active); a
-    disagreement (lost samples, a late start) is logged and counted, and the replica takes the
-    supervisor's machine state, which every announcement carries
-    (:mod:`flexjoint_control.task.phase_sync`): no disagreement outlives the supervisor's next
-    message. V (6) risen more than ``control.V_rise_limit`` above its value at the task's first
-    sample (a divergence) is logged and counted; with ``control.V_rise_action: stop`` nothing
-    more is commanded in that task (state ``V_rise_limit``): the arm latches its fault after
-    ``max_missed_commands`` periods and brakes, and the supervisor ends the task.
+    disagreement is logged and counted; if this node lost samples (a gap in the stamps) or joined
+    the task late, the replica takes the supervisor's machine state, which every announcement
+    carries (:mod:`flexjoint_control.task.phase_sync`): no such disagreement outlives the
+    supervisor's next message. V (6) risen more than ``control.V_rise_limit`` above its value at
+    the task's first sample (a divergence) is logged and counted; with ``control.V_rise_action:
+    stop`` nothing more is commanded in that task (state ``V_rise_limit``): the arm latches its
+    fault after ``max_missed_commands`` periods and brakes, and the supervisor ends the task.
 
 Bad input never stops the node: undecodable messages, samples whose names do not match the
 configuration, core errors and non-finite commands publish nothing (logged, counted). A sample
@@ -438,8 +438,7 @@ class ControllerNode(Node):
 
     def _disagree(self, what: str) -> None:
         self.counters["phase_disagreements"] += 1
-        self._tlog("warn", "disagreement", f"task phase disagreement (the replica takes the "
-                   f"supervisor's state): {what}")  # fmt: skip
+        self._tlog("warn", "disagreement", f"task phase disagreement: {what}")
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         """The arm's fault stops the commands of the running task (a fault reported with a

@@ -6,9 +6,12 @@ answers the newest one when it falls behind), joins a task late, or sees a sampl
 lost. Each ``task_phase`` message therefore carries the supervisor's whole machine state after
 that sample (:func:`snapshot`, JSON: the current phase, event index, segment with its blend's end
 jets, force blend, settle dwell, last cycle and detachment), and :class:`Replica` pairs the
-supervisor's announcements with its own transitions by sample stamp: on any disagreement it
-:func:`restore`\\ s the supervisor's state, so no disagreement outlives the supervisor's next
-message. Nothing here imports ROS.
+supervisor's announcements with its own transitions by sample stamp: on a disagreement after
+the replica lost samples (a gap in the stamps it saw: more than 1.5 times the shortest step
+seen) or joined the task late, it takes the supervisor's state (:func:`restore`), so no such
+disagreement outlives the supervisor's next message. A replica that saw every sample since it
+last agreed keeps its own state: the supervisor, then, is the one that lost samples. Nothing
+here imports ROS.
 """
 
 from __future__ import annotations
@@ -150,9 +153,10 @@ class Replica:
 
     :meth:`update` is the machine's (one sample, in stamp order); :meth:`announce` takes the
     supervisor's ``task_phase`` transitions. :meth:`_reconcile` pairs both by stamp; a pair that
-    differs, an announcement the replica did not make, or one it made alone is a disagreement,
-    and the replica then takes the state of the supervisor's latest announcement already due
-    (stamp ≤ the last sample seen). ``on_disagreement(text)`` is called for each one.
+    differs, an announcement the replica did not make, or one it made alone is a disagreement;
+    if the replica lost samples since it last took the supervisor's state (or since the task's
+    start), it takes the state of the supervisor's latest announcement already due (stamp ≤
+    the last sample seen). ``on_disagreement(text)`` is called for each one.
     """
 
     def __init__(
@@ -163,6 +167,8 @@ class Replica:
         self.origin_ns = int(origin_ns)
         self.last_stamp = -1
         self.agreements = self.disagreements = self.resyncs = 0
+        self.lost = False  # a gap in the stamps seen since the last restore (or a late join)
+        self._step = float("inf")  # the shortest step between stamps seen [ns]
         self._on_disagreement = on_disagreement
         self._ann: deque[Announcement] = deque()
         self._rep: deque[tuple[int, tuple[int, str, tuple[str, ...]]]] = deque()
@@ -175,6 +181,7 @@ class Replica:
         if first.state is not None and self._restore(first):
             return True
         self._ann.append(first)  # no state to take: reported as disagreements
+        self.lost = True
         return True
 
     def update(self, sample: Sample, stamp_ns: int, V_of: Callable[[Reference], float]
@@ -182,6 +189,12 @@ class Replica:
         m = self.machine
         n = len(m.transitions)
         ref = m.update(sample, V_of)
+        d = stamp_ns - self.last_stamp
+        if self.last_stamp >= 0 and d > 0:
+            if d < self._step:
+                self._step = d
+            elif d > 1.5 * self._step:
+                self.lost = True
         self.last_stamp = stamp_ns
         for ps in m.transitions[n:]:
             self._rep.append((stamp_ns, (ps.cycle, ps.phase.value, tuple(ps.active))))
@@ -196,7 +209,8 @@ class Replica:
 
     def _disagree(self, text: str) -> None:
         self.disagreements += 1
-        self._on_disagreement(text)
+        self._on_disagreement(text + ("; the replica lost samples: it takes the supervisor's state"
+                                      if self.lost else "; the replica saw every sample"))
 
     def _restore(self, a: Announcement) -> bool:
         try:
@@ -205,6 +219,7 @@ class Replica:
             self._on_disagreement(f"cannot take the supervisor's state: {exc}")
             return False
         self.resyncs += 1
+        self.lost = False
         return True
 
     def _reconcile(self) -> bool:
@@ -233,7 +248,7 @@ class Replica:
                 rep.popleft()
                 self._disagree(f"replica changed to {r[1]} at {r[0]} ns, the supervisor did not")
             differed = True
-        if not differed or latest is None or latest.state is None:
-            return False
+        if not differed or latest is None or latest.state is None or not self.lost:
+            return False  # (a replica that saw every sample keeps its own decisions)
         rep.clear()  # made from the state that parted: superseded
         return self._restore(latest)
