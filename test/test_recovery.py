@@ -1,9 +1,9 @@
 """Recovery from an arm fault, end to end over DDS (issue 11): real nodes, realtime, recorded.
 
 ``flexjoint bringup --auto-reset 2`` (the :func:`~flexjoint_tools.bringup.bringup` API), in
-lockstep with ``lockstep_timeout`` 50 ms: the controller is stopped (SIGSTOP, 1.5 s: more than
-max_missed_commands = 20 timeouts) in the first constrained phase, so the arm latches its fault
-and brakes. Then:
+lockstep with ``lockstep_timeout`` 0.25 s and ``max_missed_commands`` 4: the controller is
+stopped (SIGSTOP, 1.5 s: more than 4 timeouts) in the first constrained phase, so the arm
+latches its fault and brakes. Then:
 
 - the controller holds off: (next to) no command is stamped between the fault and the next task;
 - the supervisor ends task 1 (a ``task_phase`` ``"event": "end"`` naming the fault), counts a
@@ -13,10 +13,11 @@ and brakes. Then:
   run (test_paper_acceptance.py: from round 2 on);
 - the bag tells the story: the arm's diagnostics running → fault → waiting → running, both tasks.
 
-Lockstep with a long timeout, at normal scheduling, so that only the provoked stall faults the
+Lockstep with long timeouts, at normal scheduling, so that only the provoked stall faults the
 arm on a loaded machine (realtime runs here saw 50 ms stalls of the arm's own loop, which fault
-it; lockstep at SCHED_FIFO starved the recorder, which then lost samples); 15.6 s of task time,
-about 20 s of wall time on an idle machine. Timing is printed, never asserted.
+it; lockstep at SCHED_FIFO starved the recorder, which then lost samples; at a load average of
+30, a controller answered 20 samples in a row more than 50 ms late); 15.6 s of task time, about
+20 s of wall time on an idle machine. Timing is printed, never asserted.
 """
 
 from __future__ import annotations
@@ -76,7 +77,8 @@ def test_fault_in_constrained_phase_auto_reset_new_task_tracks_again(tmp_path, r
     result = {}
     extra = {
         "supervisor": ["auto_reset_delay:=0.2", "diagnostics_period:=0.1"],
-        "simulator": ["simulator.diagnostics_period:=0.2", "simulator.lockstep_timeout:=0.05"],
+        "simulator": ["simulator.diagnostics_period:=0.2", "simulator.lockstep_timeout:=0.25",
+                      "simulator.max_missed_commands:=4"],
     }
 
     def run() -> None:
