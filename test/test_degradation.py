@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from bag_status import arm_statuses
 
 from flexjoint_bag import BagReader
 from flexjoint_tools.bringup import bringup
@@ -52,12 +53,7 @@ def test_two_busy_processes_beside_a_realtime_run_no_divergence(tmp_path, ros_do
     assert res.summary["task"] == 1, res.summary.get("transitions")
     origin = res.summary["transitions"][0]["origin_ns"]  # (None in the summary once it ended)
 
-    arm = []
-    for m in reader.messages(["diagnostics"]):
-        for st in m.msg.status:
-            if st.name == "arm":
-                v = {kv.key: kv.value for kv in st.values}
-                arm.append((m.publish_time_ns, v["state"], v["fault_reason"], v))
+    arm = [(t, v["state"], v["fault_reason"], v) for t, v in arm_statuses(reader)]
     faults = [a for a in arm if a[1] == "fault"]
     fault_ns = faults[0][0] if faults else None
 

@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from bag_status import arm_statuses
 
 from flexjoint_bag import BagReader
 from flexjoint_common.model import build_model
@@ -115,12 +116,7 @@ def test_fault_in_constrained_phase_auto_reset_new_task_tracks_again(tmp_path, r
     origin2 = task2[0]["origin_ns"]
     assert task2[0]["phase"] == "free" and task2[0]["stamp_ns"] == origin2
     # the arm's story: running -> fault (missed commands) -> waiting (reset) -> running
-    arm = []
-    for m in reader.messages(["diagnostics"]):
-        for st in m.msg.status:
-            if st.name == "arm":
-                v = {kv.key: kv.value for kv in st.values}
-                arm.append((m.publish_time_ns, v["state"], v["fault_reason"]))
+    arm = [(t, v["state"], v["fault_reason"]) for t, v in arm_statuses(reader)]
     states = [s for _, s, _ in arm]
     i = states.index("fault")
     assert "running" in states[:i] and "missed" in arm[i][2], arm[i]

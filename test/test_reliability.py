@@ -43,6 +43,7 @@ from typing import Any
 
 import pytest
 import yaml
+from bag_status import arm_statuses
 
 from flexjoint_bag import DEFAULT_CHUNK_DURATION_NS, BagReader, repair
 from flexjoint_common.arm_markers import VIEW_TOPIC_TYPES
@@ -394,12 +395,7 @@ def test_controller_sigkill_faults_the_arm_recorder_goes_on_reset_recovers(tmp_p
     # reason) -> waiting/running, and samples stamped after the fault
     reader = BagReader(bag)
     assert reader.complete, reader.problem
-    states: list[tuple[int, str, str]] = []
-    for m in reader.messages(["diagnostics"]):
-        for st in m.msg.status:
-            if st.name == "arm":
-                v = {kv.key: kv.value for kv in st.values}
-                states.append((m.publish_time_ns, v["state"], v["fault_reason"]))
+    states = [(t, v["state"], v["fault_reason"]) for t, v in arm_statuses(reader)]
     names = [s for _, s, _ in states]
     first_fault = names.index("fault")
     assert "running" in names[:first_fault]
