@@ -104,6 +104,7 @@ from flexjoint_common.ros.io import (
 from flexjoint_common.ros.throttled_log import ThrottledLog
 from flexjoint_common.sample import Sample
 from flexjoint_control.law.controllers import LAWS
+from flexjoint_control.law.v_guard import VRiseGuard
 from flexjoint_control.nodes.common import (
     EXECUTORS,
     NS,
@@ -187,8 +188,7 @@ class ControllerNode(Node):
         self._replica: Replica | None = None
         self._arm_fault = False  # the arm's latest status says fault
         self._V_stopped = False  # V_rise_limit reached (action stop): this task not commanded
-        self._V_limit = float(cc.control.V_rise_limit)
-        self._V_start: float | None = None  # V at the task's first commanded sample
+        self._V_guard = VRiseGuard(cc.control.V_rise_limit)
         self._V_stop = cc.control.V_rise_action == "stop"
         self._origin_ns: int | None = None
         self._task: int | None = None
@@ -342,13 +342,11 @@ class ControllerNode(Node):
                 f"non-finite command at t = {sample.t:.4f} s (U = {U}, V = {V}): not published"
             )
             return
-        if self._V_start is None:
-            self._V_start = V
-        if self._V_limit and V > self._V_start + self._V_limit:
+        if self._V_guard.check(V):
             self.counters["V_rise_events"] += 1
-            what = (f"V = {V:.3g} rose by more than control.V_rise_limit = {self._V_limit:g} "
-                    f"above its start {self._V_start:.3g} (t = {sample.t:.3f} s, task "
-                    f"{self._task})")  # fmt: skip
+            g = self._V_guard
+            what = (f"V = {V:.3g} rose by more than control.V_rise_limit = {g.limit:g} above "
+                    f"its start {g.V_start:.3g} (t = {sample.t:.3f} s, task {self._task})")
             if self._V_stop:
                 self._V_stopped = True
                 self.get_logger().error(
@@ -403,7 +401,7 @@ class ControllerNode(Node):
         self._task, self._origin_ns = task, origin_ns
         self._abandoned_task = None
         self._arm_fault = self._V_stopped = False  # a new task starts on an arm out of fault
-        self._V_start = None
+        self._V_guard.reset()
         self._replica = Replica(self.plan, cc.task, cc.control, origin_ns, self._disagree)
         self._last_stamp = -1
         self._last_out = None
