@@ -63,7 +63,7 @@ def test_two_busy_processes_beside_a_realtime_run_no_divergence(tmp_path, ros_do
     V_stamp = reader.arrays("motor_command")["stamp_ns"][: len(V)]
     assert np.all(np.isfinite(V))
     cycles = res.summary["cycles"]
-    first = [c["V_tau_0"] for c in cycles if c["tau_0"] < PERIOD_NS / NS]
+    first = [c["V_tau_0"] for c in cycles if c["task"] == 1 and c["tau_0"] < PERIOD_NS / NS]
     assert first, cycles
     bound = 10.0 * max(first)
     later = V[(V_stamp - origin >= PERIOD_NS) & (V_stamp <= (fault_ns or V_stamp.max()))]

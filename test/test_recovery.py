@@ -143,9 +143,10 @@ def test_fault_in_constrained_phase_auto_reset_new_task_tracks_again(tmp_path, r
            if s in p_d]  # fmt: skip
     assert len(err) >= (b - a) / 1e6 - 1
     assert max(err) <= 1e-4, max(err)
+    v_task2 = [f"{c['V_tau_0']:.3g}" for c in res.summary["cycles"] if c["task"] == 2]
     print(f"\nrecovery: fault {arm[i][2]!r}; task 2 origin {(origin2 - fault_ns) / NS:.2f} s after "
           f"the fault (auto_reset_delay 0.2 s); {into_fault} commands into the faulted arm; "
           f"task 2 round 2 free phase [{(a - origin2) / NS:.2f}, {(b - origin2) / NS:.2f}] s: "
           f"tip error max {max(err):.2e} m, RMS {np.sqrt(np.mean(np.square(err))):.2e} m; "
-          f"V(tau_0) of task 2: {[c['V_tau_0'] for c in res.summary['cycles']]}; "
+          f"V(tau_0) of task 2: {v_task2}; "
           f"wall {res.wall_time:.1f} s")

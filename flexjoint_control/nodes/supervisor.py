@@ -311,6 +311,7 @@ class SupervisorNode(Node):
         #                                   arm's next status (stamped >= this) tells
         self._fault_wall = 0  # perf_counter_ns when the arm's fault was first seen
         self._reset_pending = False
+        self._past_cycles: list[tuple[int, Any]] = []  # (task, CycleRecord) of ended tasks
         self._stale_ns = round(s["stale_timeout"] * NS)
         self._restart_gap_ns = round(s["restart_gap"] * NS)
         self._last_sample_wall = 0  # perf_counter_ns of the latest complete sample
@@ -560,6 +561,8 @@ class SupervisorNode(Node):
             self.transitions.append(d)
             self._pub_phase.publish(task_phase_cdr(d))
             self.published[contract.TASK_PHASE] += 1
+        if machine is not None:
+            self._past_cycles += [(self._task, c) for c in machine.cycles]
         self._machine = None
         self._origin_ns = None
         self._latest = self._last_fields  # where the arm is: the next task's origin
@@ -767,10 +770,11 @@ class SupervisorNode(Node):
             "counters": dict(self.counters),
             "incomplete_samples_dropped": self._assembler.dropped_incomplete,
             "transitions": self.transitions,
-            "cycles": [
-                {"k": c.k, "added": list(c.added), "tau_0": c.tau_0, "t_0": c.t_0, "t_f": c.t_f,
-                 "V_tau_0": c.V_tau_0, "timed_out": c.timed_out}
-                for c in (self._machine.cycles if self._machine is not None else [])
+            "cycles": [  # of every task (the ended ones too), task time
+                {"task": task, "k": c.k, "added": list(c.added), "tau_0": c.tau_0, "t_0": c.t_0,
+                 "t_f": c.t_f, "V_tau_0": c.V_tau_0, "timed_out": c.timed_out}
+                for task, c in self._past_cycles + [
+                    (self._task, c) for c in (self._machine.cycles if self._machine else [])]
             ],
             "task_failure": "" if self._machine is None else self._machine.failure,
             "last_diagnostics": self.last_status,
