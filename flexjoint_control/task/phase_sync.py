@@ -36,8 +36,9 @@ NS = 1_000_000_000
 #: PhaseMachine fields :func:`snapshot` carries (or that are configuration / history only);
 #: a test fails if the machine gains a field this module does not know.
 STATE_FIELDS = ("phase", "active", "cycle", "cycles", "detaches", "_event", "_seg",
-                "_settle_since", "_force_blend")  # fmt: skip
-CONFIG_FIELDS = ("plan", "task", "control", "transitions")
+                "_settle_since", "_settle_armed", "_settle_band", "_reason", "failure",
+                "_force_blend")  # fmt: skip
+CONFIG_FIELDS = ("plan", "task", "control", "transitions", "timeouts")
 
 
 def _floats(a: Any) -> list[float]:
@@ -61,13 +62,18 @@ def snapshot(m: PhaseMachine) -> dict[str, Any]:
         "cycle": m.cycle,
         "event": m._event,
         "settle_since": m._settle_since,
+        "settle_armed": m._settle_armed,
+        "settle_band": None if m._settle_band is None else [_floats(b) for b in m._settle_band],
+        "reason": m._reason,
+        "failure": m.failure,
         "force_blend": None if fb is None else [fb[0], fb[1], _floats(fb[2])],
         "seg": {"kind": seg.kind, "S": list(seg.S), "blend": blend, "blend_end": seg.blend_end,
                 "depth": seg.depth, "new": list(seg.new), "released": list(seg.released),
                 "remaining": list(seg.remaining)},
         "last_cycle": None if c is None else {
             "k": c.k, "round": c.round, "added": list(c.added), "tau_0": c.tau_0,
-            "tau_1": c.tau_1, "V_tau_0": c.V_tau_0, "depth": c.depth, "t_0": c.t_0, "t_f": c.t_f},
+            "tau_1": c.tau_1, "V_tau_0": c.V_tau_0, "depth": c.depth, "t_0": c.t_0, "t_f": c.t_f,
+            "timed_out": c.timed_out},
         "last_detach": None if d is None else {
             "round": d.round, "removed": list(d.removed), "t_ramp": d.t_ramp,
             "t_release": d.t_release, "t_d": d.t_d, "timed_out": d.timed_out},
@@ -109,7 +115,8 @@ def restore(m: PhaseMachine, snap: Mapping[str, Any]) -> None:
         c, d = snap["last_cycle"], snap["last_detach"]
         cycle = None if c is None else CycleRecord(
             int(c["k"]), int(c["round"]), tuple(c["added"]), float(c["tau_0"]),
-            float(c["tau_1"]), float(c["V_tau_0"]), float(c["depth"]), c["t_0"], c["t_f"])
+            float(c["tau_1"]), float(c["V_tau_0"]), float(c["depth"]), c["t_0"], c["t_f"],
+            bool(c["timed_out"]))
         detach = None if d is None else DetachRecord(
             int(d["round"]), tuple(d["removed"]), float(d["t_ramp"]), float(d["t_release"]),
             d["t_d"], bool(d["timed_out"]))  # fmt: skip
@@ -117,11 +124,18 @@ def restore(m: PhaseMachine, snap: Mapping[str, Any]) -> None:
         active = _indices(snap["active"], n, "active")
         settle = snap["settle_since"]
         settle = None if settle is None else float(settle)
+        band = snap["settle_band"]
+        band = None if band is None else tuple(np.asarray(b, dtype=float) for b in band)
+        if band is not None and (len(band) != 2 or any(b.shape != (n,) for b in band)):
+            raise ValueError("settle_band: wrong shape")
+        armed, reason, failure = bool(snap["settle_armed"]), str(snap["reason"]), str(
+            snap["failure"])
         event, cyc = int(snap["event"]), int(snap["cycle"])
     except (KeyError, TypeError, IndexError) as exc:
         raise ValueError(f"phase machine snapshot: {type(exc).__name__}: {exc}") from None
     m.phase, m.active, m.cycle, m._event = phase, active, cyc, event
     m._seg, m._settle_since, m._force_blend = seg, settle, force_blend
+    m._settle_armed, m._settle_band, m._reason, m.failure = armed, band, reason, failure
     if cycle is not None:
         m.cycles[:] = [r for r in m.cycles if r.k < cycle.k] + [cycle]
     if detach is not None:
