@@ -227,7 +227,6 @@ def _params() -> list[NodeParam]:
     ]  # fmt: skip
 
 
-
 def _default_bag() -> Path:
     return Path("runs") / f"bringup_{time.strftime('%Y%m%d_%H%M%S')}"
 
@@ -561,7 +560,6 @@ class SupervisorNode(Node):
             self.transitions.append(d)
             self._pub_phase.publish(task_phase_cdr(d))
             self.published[contract.TASK_PHASE] += 1
-        if machine is not None:
             self._past_cycles += [(self._task, c) for c in machine.cycles]
         self._machine = None
         self._origin_ns = None
