@@ -58,6 +58,12 @@ MODULES = {
     "controller": "flexjoint_control.nodes.controller",
 }
 TOPICS = {"/" + t.lstrip("/") for t in {**TOPIC_TYPES, **VIEW_TOPIC_TYPES}}  # the recorder's
+#: a deadline budget no loaded machine exhausts, for tests that do not look at faults (a
+#: faulted arm gets no more commands: the controller holds off) ...
+NO_FAULT = "simulator.max_missed_commands:=1000000000"
+#: ... and no reaction to a V that diverges (late commands on a loaded machine): the controller
+#: would stop commanding
+NO_V_LIMIT = "control.V_rise_limit:=0.0"
 
 
 # -- processes -----------------------------------------------------------------------------------
@@ -189,9 +195,11 @@ def test_supervisor_sigkill_bag_readable_and_repaired(tmp_path, ros_domain_id):
     bag = tmp_path / "killed"
     # the graph of a bring-up: supervisor first (ready file), then the arm and the controller
     sup = _start_supervisor(tmp_path, bag)
+    # (a loaded machine's late commands must not fault the arm: the controller would stop
+    # commanding it, and this test needs commands to record)
     sim = Proc("simulator", tmp_path, "simulator.mode:=realtime",
-               "simulator.diagnostics_period:=0.1")  # fmt: skip
-    ctl = Proc("controller", tmp_path)
+               "simulator.diagnostics_period:=0.1", NO_FAULT)  # fmt: skip
+    ctl = Proc("controller", tmp_path, NO_V_LIMIT)
     procs = [sup, sim, ctl]
     try:
         _wait_for(lambda: "origin t0" in sup.text(), "the task's origin", procs)
@@ -245,8 +253,8 @@ def test_supervisor_sigkill_bag_readable_and_repaired(tmp_path, ros_domain_id):
 def test_supervisor_signal_finalizes_the_bag(tmp_path, ros_domain_id, sig):
     bag = tmp_path / "bag"
     sup = _start_supervisor(tmp_path, bag)
-    sim = Proc("simulator", tmp_path, "simulator.mode:=realtime")
-    ctl = Proc("controller", tmp_path)
+    sim = Proc("simulator", tmp_path, "simulator.mode:=realtime", NO_FAULT)
+    ctl = Proc("controller", tmp_path, NO_V_LIMIT)
     procs = [sup, sim, ctl]
     try:
         _wait_for(lambda: "origin t0" in sup.text(), "the task's origin", procs)
