@@ -102,7 +102,7 @@ def test_fault_in_constrained_phase_auto_reset_new_task_tracks_again(tmp_path, r
     sup_log = log.read_text()
     assert res.summary.get("complete"), (res.message, out.text[-2000:])
     counters = res.summary["counters"]
-    assert counters["faults"] == 1 and counters["auto_resets"] == 1, counters
+    assert counters["arm_faults"] == 1 and counters["auto_resets"] == 1, counters
     assert counters["arm_restarts"] == 0 and counters["tasks"] == 2, counters
     assert "Traceback" not in sup_log
 

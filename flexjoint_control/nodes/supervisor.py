@@ -83,7 +83,7 @@ Task
     stamp is recorded but not processed again. The bag holds every task.
 
     Faults: the arm's diagnostics state ``fault`` (status ``arm`` or ``<node>: arm``) ends the
-    running task (counter ``faults``), and so does a braked stamp jump, which the arm's next
+    running task (counter ``arm_faults``), and so does a braked stamp jump, which the arm's next
     status (stamped at or after the jump) then counts as a fault or as a restart. The end is a
     ``task_phase`` message of the task with ``"event": "end"`` and ``reason``. No task starts
     while the arm is in fault; once it is reset (an operator calls ``reset_fault``, or this
