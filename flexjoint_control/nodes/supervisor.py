@@ -116,8 +116,8 @@ from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
-from visualization_msgs.msg import MarkerArray
 from std_srvs.srv import Trigger
+from visualization_msgs.msg import MarkerArray
 
 import flexjoint_bag as bagmod
 from flexjoint_common import contract
