@@ -42,6 +42,19 @@ class ControlParams:
         unit="N",
         gt=0.0,
     )
+    V_rise_limit: float = param(
+        50.0,
+        doc="V (6) risen by more than this above its value at the task's first sample, in the "
+        "controller node (a divergence: V is non-increasing but for small switching jumps): "
+        "V_rise_action (0: no limit)",
+        ge=0.0,
+    )
+    V_rise_action: str = param(
+        "stop",
+        doc="stop: stop commanding the task (the arm latches its fault and brakes after "
+        "max_missed_commands periods; the supervisor ends the task); report: log, count, go on",
+        choices=("stop", "report"),
+    )
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

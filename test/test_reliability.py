@@ -43,6 +43,7 @@ from typing import Any
 
 import pytest
 import yaml
+from bag_status import arm_statuses
 
 from flexjoint_bag import DEFAULT_CHUNK_DURATION_NS, BagReader, repair
 from flexjoint_common.arm_markers import VIEW_TOPIC_TYPES
@@ -57,6 +58,12 @@ MODULES = {
     "controller": "flexjoint_control.nodes.controller",
 }
 TOPICS = {"/" + t.lstrip("/") for t in {**TOPIC_TYPES, **VIEW_TOPIC_TYPES}}  # the recorder's
+#: a deadline budget no loaded machine exhausts, for tests that do not look at faults (a
+#: faulted arm gets no more commands: the controller holds off) ...
+NO_FAULT = "simulator.max_missed_commands:=1000000000"
+#: ... and no reaction to a V that diverges (late commands on a loaded machine): the controller
+#: would stop commanding
+NO_V_LIMIT = "control.V_rise_limit:=0.0"
 
 
 # -- processes -----------------------------------------------------------------------------------
@@ -188,9 +195,11 @@ def test_supervisor_sigkill_bag_readable_and_repaired(tmp_path, ros_domain_id):
     bag = tmp_path / "killed"
     # the graph of a bring-up: supervisor first (ready file), then the arm and the controller
     sup = _start_supervisor(tmp_path, bag)
+    # (a loaded machine's late commands must not fault the arm: the controller would stop
+    # commanding it, and this test needs commands to record)
     sim = Proc("simulator", tmp_path, "simulator.mode:=realtime",
-               "simulator.diagnostics_period:=0.1")  # fmt: skip
-    ctl = Proc("controller", tmp_path)
+               "simulator.diagnostics_period:=0.1", NO_FAULT)  # fmt: skip
+    ctl = Proc("controller", tmp_path, NO_V_LIMIT)
     procs = [sup, sim, ctl]
     try:
         _wait_for(lambda: "origin t0" in sup.text(), "the task's origin", procs)
@@ -244,8 +253,8 @@ def test_supervisor_sigkill_bag_readable_and_repaired(tmp_path, ros_domain_id):
 def test_supervisor_signal_finalizes_the_bag(tmp_path, ros_domain_id, sig):
     bag = tmp_path / "bag"
     sup = _start_supervisor(tmp_path, bag)
-    sim = Proc("simulator", tmp_path, "simulator.mode:=realtime")
-    ctl = Proc("controller", tmp_path)
+    sim = Proc("simulator", tmp_path, "simulator.mode:=realtime", NO_FAULT)
+    ctl = Proc("controller", tmp_path, NO_V_LIMIT)
     procs = [sup, sim, ctl]
     try:
         _wait_for(lambda: "origin t0" in sup.text(), "the task's origin", procs)
@@ -394,12 +403,7 @@ def test_controller_sigkill_faults_the_arm_recorder_goes_on_reset_recovers(tmp_p
     # reason) -> waiting/running, and samples stamped after the fault
     reader = BagReader(bag)
     assert reader.complete, reader.problem
-    states: list[tuple[int, str, str]] = []
-    for m in reader.messages(["diagnostics"]):
-        for st in m.msg.status:
-            if st.name == "arm":
-                v = {kv.key: kv.value for kv in st.values}
-                states.append((m.publish_time_ns, v["state"], v["fault_reason"]))
+    states = [(t, v["state"], v["fault_reason"]) for t, v in arm_statuses(reader)]
     names = [s for _, s, _ in states]
     first_fault = names.index("fault")
     assert "running" in names[:first_fault]
@@ -821,9 +825,9 @@ def test_simulator_sigkill_and_restart_detected_nothing_unsafe_new_task(tmp_path
     task starts on it and the run goes on, recorded."""
     bag = tmp_path / "sim_restart"
     # (a generous deadline budget: a loaded machine's late commands must not fault the arm,
-    # which this test does not look at)
+    # which this test does not look at, nor the 1 s stall, whose skipped periods count)
     arm = ("simulator.mode:=realtime", "simulator.diagnostics_period:=0.1",
-           "simulator.max_missed_commands:=1000")  # fmt: skip
+           "simulator.max_missed_commands:=5000")  # fmt: skip
     w = GraphWatch()
     sup = _start_supervisor(tmp_path, bag, "diagnostics_period:=0.1")
     sim = Proc("simulator", tmp_path, *arm)
