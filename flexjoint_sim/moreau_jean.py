@@ -78,6 +78,8 @@ with ``e* = e_k + hθ(1 − θ) v_k``, and the Delassus matrix is ``∇g (M_k + 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -168,26 +170,18 @@ class MoreauJean:
         self._none_active.setflags(write=False)
 
     # -- the pieces of one step ----------------------------------------------------------------
-    def iteration_matrix(self, q: Array, brake: bool = False) -> Array:
-        """W of the θ-step: (2n, 2n), or the link block M_k + cK (n, n) when braked."""
-        M, K, J, c = self.model.M(q), self.model.K, self.model.J, self.c
+    def iteration_matrix(self, M: Array, brake: bool = False) -> Array:
+        """W of the θ-step for the mass matrix M = M(q*) ((2n, 2n)), or the link block
+        M + cK (n, n) when braked."""
+        K, J, c = self.model.K, self.model.J, self.c
         if brake:
             return M + c * K
         return np.block([[M + c * K, -c * K], [-c * K, J + c * K]])
 
-    def free_rhs(
-        self, q: Array, dq: Array, theta: Array, dtheta: Array, U: Array, brake: bool = False
-    ) -> Array:
-        """Right-hand side ``rhs`` of ``W x_free = rhs`` ((2n,), or (n,) when braked)."""
-        model, h, th = self.model, self.h, self.theta_mj
-        M, K = model.M(q), model.K
-        d = dq if brake else dq - dtheta
-        e_star = (q - theta) + h * th * (1.0 - th) * d
-        r_v = M @ dq - h * (model.C(q, dq) @ dq + model.G(q)) - h * (K @ e_star)
-        if brake:
-            return r_v
-        r_w = model.J @ dtheta + h * np.asarray(U, dtype=float) + h * (K @ e_star)
-        return np.concatenate([r_v, r_w])
+    def smooth_force(self, q: Array, dq: Array) -> Array:
+        """f(q, q̇) = C(q, q̇) q̇ + G(q): the nonlinear rigid-body terms of eq. (1)."""
+        model = self.model
+        return model.C(q, dq) @ dq + model.G(q)
 
     def active_set(
         self, gap: Array, dgap: Array, contact: NDArray[np.bool_] | None = None
@@ -205,74 +199,6 @@ class MoreauJean:
         h, th = self.h, self.theta_mj
         return q + h * ((1.0 - th) * dq + th * v_new)
 
-    def newton_law(
-        self,
-        W_cho: tuple[Array, bool],
-        x_free: Array,
-        q: Array,
-        dq: Array,
-        grad_k: Array,
-        dgap_k: Array,
-        active: NDArray[np.bool_],
-        memory: NDArray[np.bool_] | None = None,
-    ) -> tuple[Array, Array, Array, LCPResult, int]:
-        """Percussions on the active set with ∇g at the end of the step (fixed point on q⁺).
-
-        ``memory``: ``PlantState.contact`` of the step's initial state. Each iterate is
-        q⁺ = q + h[(1 − θ) v + θ v⁺] followed (``integrator.projection``) by the direct
-        projection, so the law holds at the configuration the step returns.
-
-        Returns (x⁺, q⁺, P (m,), the last LCP's report, number of LCP solves).
-        """
-        model, cons, n = self.model, self.constraints, self.model.n
-        idx = np.flatnonzero(active)
-        e_dgap = cons.restitution[idx] * dgap_k[idx]
-        H = np.zeros((idx.size, x_free.shape[0]))
-        grad = grad_k[idx]
-        q_hat = q
-        tol = FIXED_POINT_RTOL * max(1.0, float(np.max(np.abs(q))))
-        converged = self.newton_jacobian != "end"
-        full = np.zeros(cons.m)
-        projecting = False  # iterates are projected once the converged one needed it
-        for solves in range(1, FIXED_POINT_MAX + 1):
-            H[:, :n] = grad
-            W_inv_Ht = _scipy_linalg().cho_solve(W_cho, H.T, check_finite=False)
-            P, lcp = solve_lcp(H @ W_inv_Ht, H @ x_free + e_dgap)
-            P = clean_percussions(P)
-            x = x_free + W_inv_Ht @ P
-            full = np.zeros(cons.m)
-            full[idx] = np.where(P > 0.0, P, 0.0)  # the LCP's P ≥ 0; never −0.0
-            q_new = self.update_positions(q, dq, x[:n])
-            held = None if memory is None else memory & (full > 0.0)
-            if projecting:
-                q_new, _ = self.project(q_new, active, held, force=True)
-            if self.newton_jacobian != "end":  # the explicit variants, for comparison
-                if self.newton_jacobian == "start" or solves == 2:
-                    if self.projection:
-                        q_new, _ = self.project(q_new, active, held)
-                    break
-                q_hat = q_new
-                grad = cons.grad_gap(model, q_hat)[idx]
-                continue
-            d = float(np.max(np.abs(q_new - q_hat)))
-            if d <= tol:  # the Jacobian's point is the returned q⁺ up to round-off
-                if self.projection and not projecting:
-                    q_proj, p_solves = self.project(q_new, active, held)
-                    if p_solves and float(np.max(np.abs(q_proj - q_new))) > tol:
-                        # the projection moved q: iterate on, projecting every iterate
-                        projecting = True
-                        q_new = q_hat = q_proj
-                        grad = cons.grad_gap(model, q_hat)[idx]
-                        continue
-                    q_new = q_proj
-                converged = True
-                break
-            q_hat = q_new
-            grad = cons.grad_gap(model, q_hat)[idx]
-        if not converged and lcp.status == "solved":
-            lcp = LCPResult("inaccurate", lcp.method, lcp.residual, lcp.m)
-        return x, q_new, full, lcp, solves
-
     def project(
         self,
         q: Array,
@@ -286,8 +212,8 @@ class MoreauJean:
 
     # -- the step --------------------------------------------------------------------------------
     def step(self, state: PlantState, U: Array, brake: bool = False) -> StepResult:
-        """Advance ``state`` by h under torque U (or with brakes engaged): free → LCP → update
-        → projection.
+        """Advance ``state`` by h under torque U (or with brakes engaged): the fixed point of
+        free velocity → LCP → update → projection (module docstring).
 
         Overflow is not trapped here: it yields non-finite arrays, which the Plant reports.
         """
@@ -296,48 +222,100 @@ class MoreauJean:
 
     def _step(self, state: PlantState, U: Array, brake: bool) -> StepResult:
         model, cons, h, th = self.model, self.constraints, self.h, self.theta_mj
-        n = model.n
+        n, m = model.n, cons.m
         q, dq, theta, dtheta = state.q, state.dq, state.theta, state.dtheta
-        W = self.iteration_matrix(q, brake)
-        rhs = self.free_rhs(q, dq, theta, dtheta, U, brake)
-        W_cho = _scipy_linalg().cho_factor(W, lower=True)  # W is SPD (module docstring)
-        x_free = _scipy_linalg().cho_solve(W_cho, rhs, check_finite=False)
+        U = np.asarray(U, dtype=float)
+        d = dq if brake else dq - dtheta
+        Ke = model.K @ ((q - theta) + h * th * (1.0 - th) * d)  # K e*
+        f_k = self.smooth_force(q, dq)
+        r_w = None if brake else model.J @ dtheta + h * U + h * Ke  # motor rows: fixed
 
-        impulse, lambda_, active, lcp = self._zero_m, self._zero_m, self._none_active, LCP_EMPTY
-        contact = self._none_active
-        x = x_free
-        q_new = None
-        if cons.m:
+        active, memory, idx = self._none_active, None, np.zeros(0, dtype=np.intp)
+        if m:
             gap = cons.gap(model, q)
-            grad_gap = cons.grad_gap(model, q)
-            dgap = grad_gap @ dq
+            grad_k = cons.grad_gap(model, q)
+            dgap = grad_k @ dq
             memory = None if state.contact is None else np.asarray(state.contact, dtype=bool)
             active = self.active_set(gap, dgap, memory)
-            if active.any():
-                x, q_new, full, lcp, _ = self.newton_law(
-                    W_cho, x_free, q, dq, grad_gap, dgap, active, memory
-                )
-                impulse = frozen_array(full)
-                lambda_ = frozen_array(full / h)
-                contact = full > 0.0
-                contact.setflags(write=False)
-                active = active.copy()
-                active.setflags(write=False)
-            else:
-                active = self._none_active
-
-        v_new = x[:n]
-        if q_new is None:
+            idx = np.flatnonzero(active)
+        if idx.size:
+            e_dgap = cons.restitution[idx] * dgap[idx]
+            grad = grad_k[idx]
+        H = np.zeros((idx.size, n if brake else 2 * n))
+        full = self._zero_m
+        lcp = LCP_EMPTY
+        tol = FIXED_POINT_RTOL * max(1.0, float(np.max(np.abs(q))))
+        end_jacobian = self.newton_jacobian == "end"
+        q_hat, v_hat = q, dq  # the iterate (q⁺, v⁺): q* = q + θ(q̂ − q), f at (q̂, v̂)
+        M_star, f = model.M(q), f_k
+        converged = projecting = False  # iterates are projected once the converged one was
+        for solves in range(1, FIXED_POINT_MAX + 1):
+            if solves > 1:
+                M_star = model.M(q + th * (q_hat - q))
+                f = f_k + th * (self.smooth_force(q_hat, v_hat) - f_k)
+            W = self.iteration_matrix(M_star, brake)
+            W_cho = _scipy_linalg().cho_factor(W, lower=True)  # W is SPD (module docstring)
+            r_v = M_star @ dq - h * f - h * Ke
+            x = _scipy_linalg().cho_solve(
+                W_cho, r_v if brake else np.concatenate([r_v, r_w]), check_finite=False
+            )  # x_free
+            if idx.size:
+                H[:, :n] = grad
+                W_inv_Ht = _scipy_linalg().cho_solve(W_cho, H.T, check_finite=False)
+                P, lcp = solve_lcp(H @ W_inv_Ht, H @ x + e_dgap)
+                P = clean_percussions(P)
+                x = x + W_inv_Ht @ P
+                full = np.zeros(m)
+                full[idx] = np.where(P > 0.0, P, 0.0)  # the LCP's P ≥ 0; never −0.0
+            v_new = x[:n]
             q_new = self.update_positions(q, dq, v_new)
-            if self.projection and cons.m:
-                q_new, _ = self.project(q_new, active)
+            held = None if memory is None else memory & (full > 0.0)
+            if projecting:
+                q_new, _ = self.project(q_new, active, held, force=True)
+            dist = max(
+                float(np.max(np.abs(q_new - q_hat))),
+                h * th * float(np.max(np.abs(v_new - v_hat))),
+            )
+            if not math.isfinite(float(np.sum(q_new) + np.sum(v_new))):
+                break  # overflow: the Plant reports the non-finite state
+            if dist <= tol:  # (q̂, v̂) is the returned (q⁺, v⁺) up to round-off
+                if self.projection and idx.size and end_jacobian and not projecting:
+                    q_proj, p_solves = self.project(q_new, active, held)
+                    if p_solves and float(np.max(np.abs(q_proj - q_new))) > tol:
+                        # the projection moved q: iterate on, projecting every iterate
+                        projecting = True
+                        q_hat, v_hat = q_proj, v_new
+                        grad = cons.grad_gap(model, q_hat)[idx]
+                        continue
+                    q_new = q_proj
+                elif self.projection and m and not projecting:  # free flight, or a variant
+                    q_new, _ = self.project(q_new, active, held)
+                converged = True
+                break
+            q_hat, v_hat = q_new, v_new
+            if idx.size and (end_jacobian or (self.newton_jacobian == "predicted" and solves == 1)):
+                grad = cons.grad_gap(model, q_hat)[idx]
+        if not converged and lcp.status == "solved":
+            lcp = LCPResult("inaccurate", lcp.method, lcp.residual, lcp.m)
+
+        impulse = lambda_ = self._zero_m
+        contact = self._none_active
+        if idx.size:
+            impulse = frozen_array(full)
+            lambda_ = frozen_array(full / h)
+            contact = full > 0.0
+            contact.setflags(write=False)
+            active = active.copy()
+            active.setflags(write=False)
+        else:
+            active = self._none_active
         if brake:
             theta_new, w_new = np.array(theta, dtype=float), np.zeros(n)
             U_applied = np.zeros(n)
         else:
             w_new = x[n:]
             theta_new = theta + h * ((1.0 - th) * dtheta + th * w_new)
-            U_applied = np.asarray(U, dtype=float)
+            U_applied = U
         new = PlantState(
             state.t + h,
             frozen_array(q_new),

@@ -151,7 +151,8 @@ def _step(
     meaningless): the step needs a generic solver (module docstring).
     """
     (h, hs, ho, hn, a, alpha, beta, gA, gB, k11, k12, k22, j1, j2, T11, T12, T21, T22, s11, s12,
-     s22, ji11, ji12, ji22, b11, b12, b22, l1, l2, hth, tol, ctol, project) = consts  # fmt: skip
+     s22, ji11, ji12, ji22, b11, b12, b22, l1, l2, hth, tol, ctol, project,
+     th) = consts  # fmt: skip
     cos, sin = math.cos, math.sin
     c1 = cos(q1)
     c2 = cos(q2)
@@ -161,6 +162,8 @@ def _step(
     M12 = beta + a * c2
     hc = -a * sin(q2)  # C = [[hc v2, hc (v1 + v2)], [−hc v1, 0]] (Christoffel)
     G2 = gB * c12
+    fk1 = hc * v2 * (2.0 * v1 + v2) + gA * c1 + G2  # f_k = C(q_k, v_k) v_k + G(q_k)
+    fk2 = G2 - hc * v1 * v1
     if brake:  # θ held, θ̇ = 0: e* = e_k + hθ(1 − θ) v_k
         es1 = q1 - t1 + hs * v1
         es2 = q2 - t2 + hs * v2
@@ -169,38 +172,30 @@ def _step(
         es2 = q2 - t2 + hs * (v2 - w2)
     Ke1 = k11 * es1 + k12 * es2
     Ke2 = k12 * es1 + k22 * es2
-    rv1 = M11 * v1 + M12 * v2 - h * (hc * v2 * (2.0 * v1 + v2) + gA * c1 + G2 + Ke1)
-    rv2 = M12 * v1 + beta * v2 - h * (G2 + Ke2 - hc * v1 * v1)
-    if brake:  # braked: S = M_k + cK
-        S11, S12, S22 = M11 + b11, M12 + b12, beta + b22
-        y1, y2 = rv1, rv2
+    if brake:  # braked: S = M(q*) + cK
+        o11, o12, o22 = b11, b12, b22
         rw1 = rw2 = 0.0
-    else:
+    else:  # S = M(q*) + cK − T cK; the motor rows r_w are the same in every iterate
+        o11, o12, o22 = s11, s12, s22
         rw1 = j1 * w1 + h * (U1 + Ke1)
         rw2 = j2 * w2 + h * (U2 + Ke2)
-        y1 = rv1 + T11 * rw1 + T12 * rw2
-        y2 = rv2 + T21 * rw1 + T22 * rw2
-        S11, S12, S22 = M11 + s11, M12 + s12, beta + s22
-    det = S11 * S22 - S12 * S12
-    i11, i12, i22 = S22 / det, -S12 / det, S11 / det
-    n1 = vf1 = i11 * y1 + i12 * y2  # (n1, n2) becomes v⁺ below when percussions act
-    n2 = vf2 = i12 * y1 + i22 * y2
+    tr1 = T11 * rw1 + T12 * rw2
+    tr2 = T21 * rw1 + T22 * rw2
 
     kind, ia, za, ib, zb = _IMP_NONE, -1, 0.0, -1, 0.0
     mask = contact = 0
     status, method, residual, size = _SOLVED, _EMPTY, 0.0, 0
-    nq1 = q1 + ho * v1 + hn * n1
-    nq2 = q2 + ho * v2 + hn * n2
     m = len(planes)
+    # the active rows: k of them, the first two kept as (ra, ∇g_ra, e ġ_ra), (rb, …); more go
+    # to the generic solver, which rebuilds them from the mask
+    k, ra, ga1, ga2, ea, rb, gb1, gb2, eb = 0, -1, 0.0, 0.0, 0.0, -1, 0.0, 0.0, 0.0
+    g_min = math.inf  # min g_i(q_k), and max over the rows in contact memory
+    g_held = -math.inf
+    x = y = l2s = l2c = 0.0
     if m:
         l2s, l2c = l2 * sin(q12), l2 * c12
         x = l1 * c1 + l2c
         y = l1 * sin(q1) + l2s
-        # the active rows: k of them, the first two kept as (ra, ∇g_ra, e ġ_ra), (rb, …); more
-        # go to the generic solver, which rebuilds them from the mask
-        k, ra, ga1, ga2, ea, rb, gb1, gb2, eb = 0, -1, 0.0, 0.0, 0.0, -1, 0.0, 0.0, 0.0
-        g_min = math.inf  # min g_i(q_k), and max over the rows in contact memory
-        g_held = -math.inf
         for i in range(m):
             nx, ny, off, e = planes[i]
             gr1 = ny * x - nx * y  # ∇g_i = n_iᵀ J_tip, J_tip = [[−y, −l2 s12], [x, l2 c12]]
@@ -221,7 +216,48 @@ def _step(
                 elif k == 1:
                     rb, gb1, gb2, eb = i, gr1, gr2, e * dg
                 k += 1
+
+    # the fixed point on (q⁺, v⁺) (MoreauJean._step): M at q* = q + θ(q̂ − q), the smooth
+    # forces f_k + θ(f(q̂, v̂) − f_k), Newton's law with ∇g(q̂); projected once the converged
+    # iterate needed it. The first iterate is (q̂, v̂) = (q_k, v_k).
+    qh1, qh2, vh1, vh2 = q1, q2, v1, v2
+    X, Y, L2s, L2c = x, y, l2s, l2c  # tip and l2 (sin, cos) q12 at q̂
+    Ms11, Ms12, f1, f2 = M11, M12, fk1, fk2  # M(q*) (M22 = β is constant) and f̃
+    tol_q = FIXED_POINT_RTOL * max(1.0, abs(q1), abs(q2))
+    solves = 0
+    projecting = False
+    converged = True
+    while True:
+        solves += 1
+        if solves > 1:
+            cs = cos(q2 + th * (qh2 - q2))
+            Ms11, Ms12 = alpha + 2.0 * a * cs, beta + a * cs
+            hh = -a * sin(qh2)
+            ch1 = cos(qh1)
+            sh12 = qh1 + qh2
+            ch12 = cos(sh12)
+            Gh2 = gB * ch12
+            f1 = fk1 + th * (hh * vh2 * (2.0 * vh1 + vh2) + gA * ch1 + Gh2 - fk1)
+            f2 = fk2 + th * (Gh2 - hh * vh1 * vh1 - fk2)
+            if k:
+                L2s, L2c = l2 * sin(sh12), l2 * ch12
+                X = l1 * ch1 + L2c
+                Y = l1 * sin(qh1) + L2s
+        # the free velocity v_free = S⁻¹ (r_v + T r_w), S = M(q*) + (S − M)
+        y1 = Ms11 * v1 + Ms12 * v2 - h * (f1 + Ke1) + tr1
+        y2 = Ms12 * v1 + beta * v2 - h * (f2 + Ke2) + tr2
+        d11, d12, d22 = Ms11 + o11, Ms12 + o12, beta + o22
+        det = d11 * d22 - d12 * d12
+        i11, i12, i22 = d22 / det, -d12 / det, d11 / det
+        n1 = vf1 = i11 * y1 + i12 * y2  # (n1, n2) becomes v⁺ below when percussions act
+        n2 = vf2 = i12 * y1 + i22 * y2
         if k:
+            if solves > 1:  # the active rows' gradients at q̂
+                nx, ny, _, _ = planes[ra]
+                ga1, ga2 = ny * X - nx * Y, ny * L2c - nx * L2s
+                if k == 2:
+                    nx, ny, _, _ = planes[rb]
+                    gb1, gb2 = ny * X - nx * Y, ny * L2c - nx * L2s
             code = 0
             if k <= 2:
                 code, za, zb, n1, n2, contact, residual = _contact(
@@ -231,135 +267,81 @@ def _step(
                 kind, ia, ib, status, method, size = code, ra, rb, _SOLVED, _CLOSED_FORM, k
             else:  # more rows, or a degenerate problem: the generic solver
                 ok, n1, n2, contact, status, method, residual, size = _lcp_generic(
-                    mask, x, y, l2s, l2c, x, y, l2s, l2c, v1, v2, vf1, vf2, i11, i12, i22
+                    mask, X, Y, L2s, L2c, x, y, l2s, l2c, v1, v2, vf1, vf2, i11, i12, i22
                 )
                 if not ok:
                     return _NOT_HERE
                 kind = _IMP_GENERIC
-            # Newton's law with ∇g(q_{k+1}): fixed point on q_{k+1}, projected once the
-            # converged iterate needed it (MoreauJean.newton_law)
-            qh1, qh2, solves = q1, q2, 1
-            tol_q = FIXED_POINT_RTOL  # × max(1, ‖q‖∞), computed when it matters
-            projecting = False
-            converged = True
-            z_inline = -1.0  # ≥ 0: the last solve was the inline k = 1 one, with P = z
-            A = b = 0.0  # its Delassus number and free rate
-            X, Y, L2s, L2c = x, y, l2s, l2c  # tip and l2 (sin, cos) q12 at q̂
-            while True:
-                nq1 = q1 + ho * v1 + hn * n1
-                nq2 = q2 + ho * v2 + hn * n2
-                if projecting:
-                    ok, nq1, nq2 = _project(
-                        nq1, nq2, mask, held & contact, True, a, alpha, beta, l1, l2, planes
-                    )
-                    if not ok:
-                        return _NOT_HERE
-                d1, d2 = nq1 - qh1, nq2 - qh2
-                d1 = d1 if d1 > 0.0 else -d1
-                d2 = d2 if d2 > 0.0 else -d2
-                d = d1 if d1 > d2 else d2
-                if d > tol_q and tol_q == FIXED_POINT_RTOL:
-                    tol_q = FIXED_POINT_RTOL * max(1.0, abs(q1), abs(q2))
-                if d <= tol_q:
-                    if not project or projecting:
-                        break
-                    hold = held & contact
-                    # no gap can be beyond ±_SKIP at nq (see _maybe_project): done. The
-                    # reference is q_k, or the last Jacobian's point q̂ (within d of nq)
-                    if solves == 1:
-                        rq1, rq2, rx, ry, rs, rc = q1, q2, x, y, l2s, l2c
-                        lo, hi = g_min, g_held
-                    else:
-                        rq1, rq2, rx, ry, rs, rc = qh1, qh2, X, Y, L2s, L2c
-                        lo, hi = math.inf, -math.inf
-                        for i in range(m):
-                            nx, ny, off, _ = planes[i]
-                            g = nx * X + ny * Y + off
-                            if g < lo:
-                                lo = g
-                            if hold >> i & 1 and g > hi:
-                                hi = g
-                    dq1, dq12 = nq1 - rq1, nq1 - rq1 + nq2 - rq2
-                    reach = l1 * (dq1 if dq1 > 0.0 else -dq1) + l2 * (dq12 if dq12 > 0.0 else -dq12)
-                    if lo - reach >= -_SKIP and (not hold or hi + reach <= _SKIP):
-                        break
-                    ok, p1, p2 = _maybe_project(
-                        nq1, nq2, rx, ry, rs, rc, rq1, rq2, mask, hold, a, alpha, beta, l1, l2,
-                        planes,
-                    )  # fmt: skip
-                    if not ok:
-                        return _NOT_HERE
-                    d1, d2 = p1 - nq1, p2 - nq2
-                    d1 = d1 if d1 > 0.0 else -d1
-                    d2 = d2 if d2 > 0.0 else -d2
-                    nq1, nq2 = p1, p2
-                    tol_q = FIXED_POINT_RTOL * max(1.0, abs(q1), abs(q2))
-                    if (d1 if d1 > d2 else d2) <= tol_q:
-                        break
-                    # the projection moved q: iterate on, projecting every iterate
-                    projecting = True
-                if solves == FIXED_POINT_MAX:
-                    converged = False
-                    break
-                qh1, qh2 = nq1, nq2
-                s12h = qh1 + qh2
-                L2s, L2c = l2 * sin(s12h), l2 * cos(s12h)
-                X = l1 * cos(qh1) + L2c
-                Y = l1 * sin(qh1) + L2s
-                solves += 1
-                if k == 1:  # the sliding case, inline (_contact's k = 1 branch)
-                    nx, ny, _, _ = planes[ra]
-                    g1, g2 = ny * X - nx * Y, ny * L2c - nx * L2s
-                    u1, u2 = i11 * g1 + i12 * g2, i12 * g1 + i22 * g2
-                    A = g1 * u1 + g2 * u2
-                    b = g1 * vf1 + g2 * vf2 + ea
-                    if A > 0.0:
-                        ga1, ga2 = g1, g2
-                        status, method, size = _SOLVED, _CLOSED_FORM, 1
-                        if b >= 0.0:
-                            kind, n1, n2, contact, residual = _IMP_ZERO, vf1, vf2, 0, 0.0
-                            z_inline = -1.0
-                        else:
-                            z_inline = z = -b / A
-                            n1, n2 = vf1 + z * u1, vf2 + z * u2
-                            contact = 1 << ra  # impulse and report packed after the loop
-                        continue
-                # the active rows' gradients at q̂
-                code = 0
-                if k <= 2:
-                    nx, ny, _, _ = planes[ra]
-                    ga1, ga2 = ny * X - nx * Y, ny * L2c - nx * L2s
-                    if k == 2:
-                        nx, ny, _, _ = planes[rb]
-                        gb1, gb2 = ny * X - nx * Y, ny * L2c - nx * L2s
-                    code, za, zb, n1, n2, contact, residual = _contact(
-                        k, ra, ga1, ga2, ea, rb, gb1, gb2, eb, vf1, vf2, i11, i12, i22
-                    )
-                if code:
-                    kind, ia, ib, status, method, size = code, ra, rb, _SOLVED, _CLOSED_FORM, k
-                else:
-                    ok, n1, n2, contact, status, method, residual, size = _lcp_generic(
-                        mask, X, Y, L2s, L2c, x, y, l2s, l2c, v1, v2, vf1, vf2, i11, i12, i22
-                    )
-                    if not ok:
-                        return _NOT_HERE
-                    kind = _IMP_GENERIC
-                z_inline = -1.0
-            if z_inline >= 0.0:  # pack the inline solve as _contact would (A, b in scope)
-                w = A * z_inline + b
-                residual = (w if w > 0.0 else -w) / -b + 0.0
-                kind, ia, za, ib = _IMP_ROWS, ra, z_inline, -1
-            if not converged and status == _SOLVED:
-                status = _INACCURATE  # the fixed point on q_{k+1} did not converge
-        elif project:
-            dq1, dq12 = nq1 - q1, nq1 - q1 + nq2 - q2
+        nq1 = q1 + ho * v1 + hn * n1
+        nq2 = q2 + ho * v2 + hn * n2
+        if projecting:
+            ok, nq1, nq2 = _project(
+                nq1, nq2, mask, held & contact, True, a, alpha, beta, l1, l2, planes
+            )
+            if not ok:
+                return _NOT_HERE
+        d1, d2 = nq1 - qh1, nq2 - qh2
+        d3, d4 = hn * (n1 - vh1), hn * (n2 - vh2)
+        d1 = d1 if d1 > 0.0 else -d1
+        d2 = d2 if d2 > 0.0 else -d2
+        d3 = d3 if d3 > 0.0 else -d3
+        d4 = d4 if d4 > 0.0 else -d4
+        d1 = d1 if d1 > d2 else d2
+        d3 = d3 if d3 > d4 else d4
+        if not math.isfinite(nq1 + nq2 + n1 + n2):  # overflow: the Plant reports it
+            converged = False
+            break
+        if (d1 if d1 > d3 else d3) <= tol_q:  # (q̂, v̂) is (q⁺, v⁺) up to round-off
+            if not k or not project or projecting:
+                break
+            hold = held & contact
+            # no gap can be beyond ±_SKIP at nq (see _maybe_project): done. The reference is
+            # q_k, or the last Jacobian's point q̂ (within d of nq)
+            if solves == 1:
+                rq1, rq2, rx, ry, rs, rc = q1, q2, x, y, l2s, l2c
+                lo, hi = g_min, g_held
+            else:
+                rq1, rq2, rx, ry, rs, rc = qh1, qh2, X, Y, L2s, L2c
+                lo, hi = math.inf, -math.inf
+                for i in range(m):
+                    nx, ny, off, _ = planes[i]
+                    g = nx * X + ny * Y + off
+                    if g < lo:
+                        lo = g
+                    if hold >> i & 1 and g > hi:
+                        hi = g
+            dq1, dq12 = nq1 - rq1, nq1 - rq1 + nq2 - rq2
             reach = l1 * (dq1 if dq1 > 0.0 else -dq1) + l2 * (dq12 if dq12 > 0.0 else -dq12)
-            if g_min - reach < -_SKIP:
-                ok, nq1, nq2 = _maybe_project(
-                    nq1, nq2, x, y, l2s, l2c, q1, q2, 0, 0, a, alpha, beta, l1, l2, planes
-                )
-                if not ok:
-                    return _NOT_HERE
+            if lo - reach >= -_SKIP and (not hold or hi + reach <= _SKIP):
+                break
+            ok, p1, p2 = _maybe_project(
+                nq1, nq2, rx, ry, rs, rc, rq1, rq2, mask, hold, a, alpha, beta, l1, l2, planes
+            )
+            if not ok:
+                return _NOT_HERE
+            d1, d2 = p1 - nq1, p2 - nq2
+            d1 = d1 if d1 > 0.0 else -d1
+            d2 = d2 if d2 > 0.0 else -d2
+            nq1, nq2 = p1, p2
+            if (d1 if d1 > d2 else d2) <= tol_q:
+                break
+            # the projection moved q: iterate on, projecting every iterate
+            projecting = True
+        if solves == FIXED_POINT_MAX:
+            converged = False
+            break
+        qh1, qh2, vh1, vh2 = nq1, nq2, n1, n2
+    if not converged and status == _SOLVED:
+        status = _INACCURATE  # the fixed point did not converge
+    if not k and project and m:  # free flight: the projection of an unconstrained step
+        dq1, dq12 = nq1 - q1, nq1 - q1 + nq2 - q2
+        reach = l1 * (dq1 if dq1 > 0.0 else -dq1) + l2 * (dq12 if dq12 > 0.0 else -dq12)
+        if g_min - reach < -_SKIP:
+            ok, nq1, nq2 = _maybe_project(
+                nq1, nq2, x, y, l2s, l2c, q1, q2, 0, 0, a, alpha, beta, l1, l2, planes
+            )
+            if not ok:
+                return _NOT_HERE
 
     if brake:
         return (nq1, nq2, n1, n2, t1, t2, 0.0, 0.0, kind, ia, za, ib, zb, mask, contact,
@@ -815,7 +797,7 @@ class TwoLinkKernel:
                   self.s11, self.s12, self.s22, self.ji11, self.ji12, self.ji22,
                   self.b11, self.b12, self.b22,
                   self.l1, self.l2, h * th, self.tol, integrator.contact_tolerance,
-                  1.0 if self.projection else 0.0)  # fmt: skip
+                  1.0 if self.projection else 0.0, th)  # fmt: skip
         self._consts_py, self._planes_py = tuple(float(x) for x in consts), self.planes
         # what the compiled functions get (module docstring): arrays; plain Python: tuples
         self._C, self._P = _arguments(self._consts_py, self.planes)
@@ -1027,7 +1009,7 @@ def _warm_up() -> None:
     """Compile (or load) this module's kernels (:func:`flexjoint_common.jit.warm_up`): the
     signatures :class:`TwoLinkKernel` calls (numba compiles whole functions: the types matter,
     not the values; these are of a floor and a wall, and no planes)."""
-    consts = np.full(33, 1e-3)
+    consts = np.full(34, 1e-3)
     consts[4:9] = 0.1, 0.5, 0.2, 1.0, 0.5  # a, α, β, gA, gB
     consts[27:29] = 0.5, 0.5  # l1, l2
     two = np.array([[0.0, 1.0, 0.0, 0.0], [-1.0, 0.0, 0.7, 0.2]])

@@ -1,21 +1,27 @@
 """Energy behaviour of the Moreau–Jean θ-step in free motion (no gravity, contact or torque).
 
-Exact energy balance of one θ = ½ step. With v̄ = (v_k + v⁺)/2, w̄, ē likewise, the link
-equation gives ½v⁺ᵀM_k v⁺ − ½v_kᵀM_k v_k = v̄ᵀM_k(v⁺ − v_k) = −h v̄ᵀC_k v_k − h v̄ᵀK ē, the
-motor equation ½w⁺ᵀJw⁺ − ½w_kᵀJw_k = h w̄ᵀK ē, and the trapezoidal spring
-½e⁺ᵀKe⁺ − ½e_kᵀKe_k = ēᵀK(e⁺ − e_k) = h ēᵀK(v̄ − w̄). The spring terms cancel exactly, so
+Exact energy balance of one θ = ½ step. The scheme (``flexjoint_sim/moreau_jean.py``) takes M
+at q* = (q_k + q⁺)/2 and the smooth forces θ-weighted, f̃ = ½(C_k v_k + C⁺v⁺) here (G = 0).
+With v̄ = (v_k + v⁺)/2, w̄, ē likewise, the link equation gives ½v⁺ᵀM*v⁺ − ½v_kᵀM*v_k =
+v̄ᵀM*(v⁺ − v_k) = −h v̄ᵀf̃ − h v̄ᵀK ē, the motor equation ½w⁺ᵀJw⁺ − ½w_kᵀJw_k = h w̄ᵀK ē,
+and the trapezoidal spring ½e⁺ᵀKe⁺ − ½e_kᵀKe_k = ēᵀK(e⁺ − e_k) = h ēᵀK(v̄ − w̄). The spring
+terms cancel exactly, so
 
-    E_{k+1} − E_k = −h v̄ᵀC_k v_k + ½ v⁺ᵀ(M_{k+1} − M_k) v⁺                       (*)
+    E_{k+1} − E_k = −h v̄ᵀf̃ + ½ v⁺ᵀ(M_{k+1} − M*) v⁺ − ½ v_kᵀ(M_k − M*) v_k              (*)
 
-— only the explicit rigid-body terms create energy error. Expanding (*) with v⁺ = v + h a + O(h²),
-a = M⁻¹(−Cv − K(q − θ)), and using vᵀ(Ṁ − 2C)v = 0 (Property 1), the O(h) terms cancel and
+— only the rigid-body terms create energy error. The step is symmetric (exchanging k and k + 1
+with h → −h leaves q*, f̃, the θ = ½ position rule and the trapezoidal spring unchanged), so its
+local error, and (*) with it, are odd in h: O(h³) per step, a drift of O(h²) over T.
+
+The explicit variant it replaces (M_k, C_k v_k, G_k at t_k) had, with a = M⁻¹(−Cv − K(q − θ))
+and vᵀ(Ṁ − 2C)v = 0 (Property 1), the per-step defect
 
     E_{k+1} − E_k = h² ε(q, v, a) + O(h³),
     ε = −½ aᵀC v + aᵀṀ v + ¼ vᵀ Ṁ(a) v + ¼ vᵀ M̈[v, v] v                         (**)
 
-(Ṁ(a) = ∂M/∂q·a, M̈[v, v] the second derivative of M along v). Summed over T/h steps the drift
-is h ∫ε dt + O(h²): first order, with |ΔE| ≤ C h T, C = mean |ε| over the run (times 1.05 for
-the O(h²) remainder, which is O(h) relative, 0.1 % at h = 1 ms).
+(Ṁ(a) = ∂M/∂q·a, M̈[v, v] the second derivative of M along v): a first-order drift h ∫ε dt
+(1.6e-4 E over 10 s at h = 1 ms). The symmetric step cancels that term; the drift test checks
+both the order and the cancellation.
 """
 
 from __future__ import annotations
@@ -50,7 +56,7 @@ def start(spring: bool = False) -> PlantState:
 
 
 def defect_density(plant: Plant, s: PlantState) -> float:
-    """ε of (**): the leading-order energy error per step is h² ε."""
+    """ε of (**): the explicit variant's leading-order energy error per step, h² ε."""
     model = plant.model
     q, v = s.q, s.dq
     C = model.C(q, v)
@@ -81,9 +87,16 @@ def test_energy_balance_of_one_step_is_the_rigid_body_defect(fast: bool) -> None
         n = plant.step(s, U0).state
         v, vp = s.dq, n.dq
         vbar = 0.5 * (v + vp)
-        rigid = -h * vbar @ model.C(s.q, v) @ v + 0.5 * vp @ (model.M(n.q) - model.M(s.q)) @ vp
+        M_star = model.M(s.q + 0.5 * (n.q - s.q))
+        f = model.C(s.q, v) @ v + 0.5 * (model.C(n.q, vp) @ vp - model.C(s.q, v) @ v)
+        rigid = (
+            -h * vbar @ f
+            + 0.5 * vp @ (model.M(n.q) - M_star) @ vp
+            - 0.5 * v @ (model.M(s.q) - M_star) @ v
+        )
         dE = plant.energy(n) - plant.energy(s)
-        # both sides are differences of O(1 J) quantities: round-off ~ 10 u E
+        # both sides are differences of O(1 J) quantities: round-off ~ 10 u E; the fixed point
+        # stops within 8u‖q‖ of (q⁺, v⁺), which moves f̃ and M* by less than that
         assert abs(dE - rigid) <= 1e-14 * plant.energy(s)
         s = n
 
@@ -108,21 +121,22 @@ def test_theta_above_half_dissipates_spring_energy(theta_mj: float) -> None:
     assert E[-1] < 0.999 * E[0]
 
 
-def test_energy_drift_first_order_and_bounded() -> None:
-    """Paper arm, no gravity, 10 s: measured drift 1.6e-4 E at h = 1 ms, 7.9e-5 at 0.5 ms."""
-    drift, bound, predicted = {}, {}, {}
+def test_energy_drift_second_order() -> None:
+    """Paper arm, no gravity, 10 s: measured drift −1.5e-8 E at h = 1 ms, −3.8e-9 E at
+    0.5 ms (the explicit variant: 1.6e-4 and 7.9e-5)."""
+    drift, spread, first_order = {}, {}, {}
     for h in (1e-3, 5e-4):
         plant = free_plant(h=h)
         states, E = run(plant, start(), round(T / h))
-        eps = np.array([defect_density(plant, s) for s in states[:-1]])
         drift[h] = (E[-1] - E[0]) / E[0]
-        predicted[h] = h * h * eps.sum() / E[0]  # h ∫ ε dt
-        C = 1.05 * np.abs(eps).mean() / E[0]  # mean |ε| / E, 5 % for the O(h²) remainder
-        bound[h] = C * h * T
-        assert np.abs(E - E[0]).max() / E[0] <= bound[h], h
-        # (**) is the leading term: it predicts the drift to O(h) relative
-        assert abs(drift[h] - predicted[h]) <= 100 * h * abs(drift[h]), h
-    # first order: halving h halves the drift (the O(h²) term shifts the ratio by O(h))
-    ratio = drift[1e-3] / drift[5e-4]
-    assert 1.8 <= ratio <= 2.2, ratio
-    assert abs(drift[1e-3]) > 1e-6  # the drift is real (not round-off): the test can fail
+        spread[h] = np.abs(E - E[0]).max() / E[0]
+        eps = np.array([defect_density(plant, s) for s in states[:-1]])
+        first_order[h] = h * h * eps.sum() / E[0]  # h ∫ ε dt of (**)
+        # the O(h) drift of the explicit variant is cancelled, not merely reduced
+        assert abs(drift[h]) <= 1e-3 * abs(first_order[h]), h
+    # second order: halving h divides the drift, and the largest excursion, by 4 (the O(h⁴)
+    # term shifts the ratio by O(h²))
+    assert 3.6 <= drift[1e-3] / drift[5e-4] <= 4.4, drift
+    assert 3.6 <= spread[1e-3] / spread[5e-4] <= 4.4, spread
+    # the drift is real, not round-off (1e4 steps of ~10 u E: 2e-11 E): the test can fail
+    assert abs(drift[1e-3]) > 1e-10

@@ -100,14 +100,16 @@ def test_sliding_contact_holds_without_chatter(surface: str, fast: bool) -> None
     round-off, and λ = F + the inertial normal force of the motion.
 
     λ = F tolerance. Summing the link and motor equations of one step with U = G_k + J_kᵀf
-    (J = J_tip) gives exactly ``∇g(q_{k+1})ᵀλ = M_k a_k + J_m a^w_k + C_k v_k − J_kᵀf`` with the
-    step's accelerations a = (v⁺ − v_k)/h, a^w = (w⁺ − w_k)/h. With y = J_k⁻¹n, n·f = −F:
-    ``λ c_k = F + N_k``, c_k = ∇g(q_{k+1}) y = 1 + O(h), N_k = y·(M_k a_k + J_m a^w_k + C_k v_k)
-    the normal force the arm's inertia adds. So λ = F within |N_k| + |λ||1 − c_k|, and the
-    identity itself holds to round-off: a = Δv/h carries u‖v‖/h ≈ 1e-13 rad/s² of it, times
-    ‖y‖ ‖M‖ ≈ 10 (measured ≤ 2e-13 N): 1e-9 F is a wide margin. The slide is slow (0.1 m/s,
-    the push towards the start ≤ 0.36 N), so N stays a small fraction of F (measured ≤ 0.15 N
-    over 6 s): ≤ 0.03 F.
+    (J = J_tip) gives ``∇g(q_{k+1})ᵀλ = M* a_k + J_m a^w_k + f̃ − G_k − J_kᵀf`` with the step's
+    accelerations a = (v⁺ − v_k)/h, a^w = (w⁺ − w_k)/h, M* = M(q_k + θ(q⁺ − q_k)) and the
+    smooth forces f̃ = f_k + θ(f⁺ − f_k), f = C(q, v)v + G(q) (the scheme's fixed point, at the
+    returned (q⁺, v⁺) up to its tolerance 8u‖q‖: ≤ 1e-12 N here). With y = J_k⁻¹n, n·f = −F:
+    ``λ c_k = F + N_k``, c_k = ∇g(q_{k+1}) y = 1 + O(h), N_k = y·(M* a_k + J_m a^w_k + f̃ −
+    G_k) the normal force the arm's inertia adds. So λ = F within |N_k| + |λ||1 − c_k|, and
+    the identity itself holds to round-off: a = Δv/h carries u‖v‖/h ≈ 1e-13 rad/s² of it,
+    times ‖y‖ ‖M‖ ≈ 10 (measured ≤ 2e-13 N): 1e-9 F is a wide margin. The slide is slow
+    (0.1 m/s, the push towards the start ≤ 0.36 N), so N stays a small fraction of F
+    (measured ≤ 0.15 N over 6 s): ≤ 0.03 F.
     """
     plant = variant(fast=fast)
     model, cons = plant.model, plant.constraints
@@ -127,7 +129,11 @@ def test_sliding_contact_holds_without_chatter(surface: str, fast: bool) -> None
         # λ = F + N_k (docstring)
         y = np.linalg.solve(model.jac_tip(s.q), n)
         a, a_w = (e.dq - s.dq) / h, (e.dtheta - s.dtheta) / h
-        N = float(y @ (model.M(s.q) @ a + model.J @ a_w + model.C(s.q, s.dq) @ s.dq))
+        th = plant.integrator.theta_mj
+        M_star = model.M(s.q + th * (e.q - s.q))
+        f_k = model.C(s.q, s.dq) @ s.dq + model.G(s.q)
+        f = f_k + th * (model.C(e.q, e.dq) @ e.dq + model.G(e.q) - f_k)
+        N = float(y @ (M_star @ a + model.J @ a_w + f - model.G(s.q)))
         c = float(cons.grad_gap(model, e.q)[i] @ y)
         assert abs(r.lambda_[i] * c - (F_PUSH + N)) <= 1e-9 * F_PUSH
         assert abs(r.lambda_[i] - F_PUSH) <= abs(N) + r.lambda_[i] * abs(1.0 - c) + 1e-9
@@ -136,20 +142,34 @@ def test_sliding_contact_holds_without_chatter(surface: str, fast: bool) -> None
 
 @pytest.mark.parametrize("surface", ["floor", "wall"])
 def test_sliding_contact_force_converges_to_the_continuous_multiplier(surface: str) -> None:
-    """The step's λ approximates the continuous model's contact force at first order: the
-    rigid-body terms are explicit at t_k (Acary–Brogliato), so λ_k − λ(t_k+½) = O(h).
-    Halving h halves the largest difference over the same second of sliding (ratio 2 ± 10 %:
-    the O(h²) remainder is O(h) relative)."""
+    """The step's λ approximates the continuous model's contact force at first order, and the
+    O(h) term is the direction of the percussion: λ_k − λ(t_k+½) = O(h).
+
+    The smooth terms are second order (M at the midpoint, θ-weighted forces), but the Newton
+    law carries P along ∇g(q_{k+1})ᵀ (the end-of-step Jacobian that makes the reported rate
+    vanish). Summing the step's normal equation with ∇g(q_k)v_k = ∇g(q_{k+1})v⁺ = 0 gives the
+    Delassus number D_h = ½(∇g_k + ∇g_{k+1}) M*⁻¹ ∇g_{k+1}ᵀ where the continuous model has
+    D = ∇g_m M_m⁻¹ ∇g_mᵀ at the midpoint: λ_k − λ(t_k+½) = −λ (D_h − D)/D + O(h²), with
+    D_h − D = O(h). Checked: the difference is that prediction up to 5 % of the largest
+    difference, and halving h halves the largest difference over the same second of sliding
+    (ratio 2 ± 10 %: the O(h²) remainder is O(h) relative)."""
     worst = {}
     for h in (1e-3, 5e-4):
         plant = variant(h=h)
+        model, cons = plant.model, plant.constraints
         states, results, _, i = slide(plant, surface, 1.0)
-        diff = [
-            abs(r.lambda_[i] - 0.5 * (contact_multiplier(plant, a, i) +
-                                      contact_multiplier(plant, b, i)))
-            for a, b, r in zip(states[:-1], states[1:], results, strict=True)
-        ]  # fmt: skip
+        diff, miss = [], []
+        for a, b, r in zip(states[:-1], states[1:], results, strict=True):
+            lam = r.lambda_[i]
+            d = lam - 0.5 * (contact_multiplier(plant, a, i) + contact_multiplier(plant, b, i))
+            g_k, g_p = cons.grad_gap(model, a.q)[i], cons.grad_gap(model, b.q)[i]
+            q_m = 0.5 * (a.q + b.q)
+            g_m, M_inv = cons.grad_gap(model, q_m)[i], np.linalg.inv(model.M(q_m))
+            D = g_m @ M_inv @ g_m
+            diff.append(abs(d))
+            miss.append(abs(d + lam * (0.5 * (g_k + g_p) @ M_inv @ g_p - D) / D))
         worst[h] = max(diff)
+        assert max(miss) <= 0.05 * worst[h], (h, max(miss), worst[h])
     assert 1.8 <= worst[1e-3] / worst[5e-4] <= 2.2, worst
     assert worst[1e-3] <= 1e-3 * F_PUSH  # and the O(h) constant is small
 
