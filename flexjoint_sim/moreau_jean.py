@@ -11,15 +11,29 @@ Model, eq. (1) of the paper, x = (v, w) = (q̇, θ̇)::
     M(q) v̇ + C(q, v) v + G(q) + K(q − θ) = ∇g(q)ᵀ λ        (link)
     J ẇ + K(θ − q) = U                                        (motor)
 
-Discretisation on [t_k, t_k + h] with U held constant. The nonlinear rigid-body terms are
-explicit at t_k (M_k, C_k, G_k); the linear spring is implicit with the θ-method
-(θ = ``theta_mj``): with e = q − θ, d = v − w, ``e_k+θ := θ e_{k+1} + (1 − θ) e_k
-= e* + c/h (d_{k+1})`` where ``e* = e_k + h θ(1 − θ) d_k`` and ``c = h²θ²``. This gives::
+Discretisation on [t_k, t_k + h] with U held constant: the θ-method of Acary & Brogliato
+(ch. 10; Siconos ``MoreauJeanOSI`` with γ = θ, θ = ``theta_mj``). The mass matrix is taken at
+``q* = q_k + θ(q_{k+1} − q_k)`` and the smooth forces f(q, v) = C(q, v)v + G(q) θ-weighted,
+``f̃ = f_k + θ(f(q_{k+1}, v⁺) − f_k)``; the linear spring is implicit with the same θ: with
+e = q − θ, d = v − w, ``e_k+θ := θ e_{k+1} + (1 − θ) e_k = e* + c/h (d_{k+1})`` where
+``e* = e_k + h θ(1 − θ) d_k`` and ``c = h²θ²``. This gives::
 
-    W x⁺ = rhs + Hᵀ P,   W = [[M_k + cK, −cK], [−cK, J + cK]]  (SPD),  H = [∇g(q_{k+1}), 0]
-    rhs = [M_k v_k − h (C_k v_k + G_k) − h K e*,  J w_k + h U + h K e*]
+    W x⁺ = rhs + Hᵀ P,   W = [[M* + cK, −cK], [−cK, J + cK]]  (SPD),  H = [∇g(q_{k+1}), 0]
+    rhs = [M* v_k − h f̃ − h K e*,  J w_k + h U + h K e*]
 
-so ``x⁺ = x_free + W⁻¹ Hᵀ P`` with ``x_free = W⁻¹ rhs``.
+so ``x⁺ = x_free + W⁻¹ Hᵀ P`` with ``x_free = W⁻¹ rhs``. With θ = ½ the step is symmetric
+(k ↔ k + 1, h → −h leaves it unchanged), hence second order on smooth motion: the free-flight
+error is divided by 4 when h is halved (``test/test_free_flight_order.py``, against DOP853),
+and so is the energy drift (``test/test_energy.py``). (The explicit variant, M_k, C_k, G_k at
+t_k, is first order: 3e-6 rad over 40 ms at h = 1 ms where this scheme makes 4e-8.)
+
+M*, f̃ and ∇g(q_{k+1}) depend on the step's result: the step is a fixed point on (q⁺, v⁺),
+iterated with the stiff spring kept implicit in W (the Picard map only sees the nonlinear
+rigid-body terms). Its first iterate is (q_k, v_k), i.e. the explicit variant; each further one
+evaluates M*, f̃ (and ∇g) at the previous iterate, and the iteration stops when an iterate
+moves by at most ``FIXED_POINT_RTOL`` max(1, ‖q_k‖∞) in q and in hθ v (below). The smooth part
+contracts with ρ ≈ hθ ‖∂f/∂v‖ / ‖M‖ ≈ hθ 2a‖v‖ / λ_min(M) (≈ 1e-3 at 1.5 rad/s): a free step
+in motion takes 4 solves, one at rest (v⁺ = v_k = 0: the first iterate is the fixed point).
 
 **Active set.** Constraint i enters the step's LCP when its predicted gap
 ``g_i,k + h θ ġ_i,k ≤ activation_tolerance`` (ġ_k = ∇g(q_k) v_k), or when it is in persistent
@@ -31,14 +45,13 @@ free motion separates), and then drops out of the memory.
 **Newton's law with the end-of-step Jacobian.** On the active set the impact law is the LCP
 ``0 ≤ P ⊥ ġ⁺ + e ġ_k ≥ 0`` with ġ⁺ = ∇g(q_{k+1}) v⁺ — the gap rate the arm has at the end of
 the step, the one the contract reports. q_{k+1} = q_k + h[(1 − θ) v_k + θ v⁺] depends on P, so
-the law is solved by a fixed-point iteration on q_{k+1} (as Siconos' ``MoreauJeanOSI`` does in
-its Newton loop): the first LCP uses ∇g(q_k), each further one ∇g at the previous iterate, and
-the iteration stops when an iterate moves by at most ``FIXED_POINT_RTOL`` max(1, ‖q‖∞), i.e. the
-Jacobian was taken at the returned q_{k+1} up to round-off. The map contracts with
-ρ ≈ hθ ‖∇²g‖ ‖v‖ (≈ 1e-4 sliding at 0.1 m/s, ≈ 5e-4 in a 1 m/s impact: about 4 digits per
-solve), so a step sliding on the wall takes 4 solves (5–6 when the projection acts, below),
-on the floor 1–2, an impact step about 7; at rest (v⁺ = v_k = 0) the first solve is already
-the fixed point. Why: with ∇g(q_k) the reported
+the law is solved inside the same fixed point (as Siconos' ``MoreauJeanOSI`` does in its Newton
+loop): the first LCP uses ∇g(q_k), each further one ∇g at the previous iterate, so that at
+convergence the Jacobian was taken at the returned q_{k+1} up to round-off. This part contracts
+with ρ ≈ hθ ‖∇²g‖ ‖v‖ (≈ 1e-4 sliding at 0.1 m/s, ≈ 5e-4 in a 1 m/s impact: about 4 digits
+per solve), so a step sliding on the wall takes 4–5 solves (more when the projection acts,
+below), an impact step up to 10; at rest the first solve is already the fixed point.
+Why: with ∇g(q_k) the reported
 rate ∇g(q_{k+1}) v⁺ is hθ∇²g[v, v] = O(h) and the gap drifts by O(h²) per step along a curved
 constraint (the wall, curved in joint space); with ∇g(q_{k+1}) both end rates of a sliding step
 vanish and the θ = ½ rule leaves only the O(h³) remainder ``−h²/4 ∇²g[v̄, v⁺ − v_k]`` per step.
@@ -72,8 +85,9 @@ constraints. Energy is not what the projection conserves: it restores admissibil
 The contact force over the step is λ = P / h [N] (NOTES 8).
 
 Brake mode (CONTRACT: motor brakes engaged): θ is held and θ̇ = 0 over the step, so only the
-link block remains, ``(M_k + cK) v⁺ = M_k v_k − h(C_k v_k + G_k) − h K e* + ∇g(q_{k+1})ᵀ P``
-with ``e* = e_k + hθ(1 − θ) v_k``, and the Delassus matrix is ``∇g (M_k + cK)⁻¹ ∇gᵀ``.
+link block remains, ``(M* + cK) v⁺ = M* v_k − h f̃ − h K e* + ∇g(q_{k+1})ᵀ P`` with
+``e* = e_k + hθ(1 − θ) v_k``, and the Delassus matrix is ``∇g (M* + cK)⁻¹ ∇gᵀ`` (the same
+fixed point).
 """
 
 from __future__ import annotations
@@ -115,10 +129,10 @@ _EPS = float(np.finfo(float).eps)
 #: iterates closer than a few u‖q‖ are indistinguishable (8u ≈ 1.8e-15 relative). The induced
 #: error of the law, ∇²g[Δq, v⁺] ≤ (l1 + 2 l2) 8u ‖v⁺‖, is round-off too.
 FIXED_POINT_RTOL = 8.0 * _EPS
-#: Most LCP solves per step in the fixed point: sliding needs 4–6, an impact about 4 before and
-#: 3 after its projection (ρ ≈ 5e-4: 4 digits per solve); more means no contraction, and the
-#: step reports ``lcp.status = "inaccurate"``.
-FIXED_POINT_MAX = 12
+#: Most solves per step in the fixed point: free flight in motion and sliding need 4–5, a 1 m/s
+#: impact up to 10 (about 5 before and 5 after its projection; ρ ≤ 1e-3: 3–4 digits per solve);
+#: more means no contraction, and the step reports ``lcp.status = "inaccurate"``.
+FIXED_POINT_MAX = 16
 #: A step is projected when some gap is below −1e-12 m, and the projection iterates until every
 #: gap of its set is ≥ −1e-12 m (and within ±1e-12 m where μ > 0). 1e-12 m is far above the
 #: round-off of g(q) = n·p(q) + o (~u · 1 m ≈ 2e-16 m) and far below any physical length.

@@ -6,14 +6,17 @@ Same equations, same order of decisions (active set, LCP, update); for n = 2 the
 - the 4 × 4 iteration matrix W is never formed: with the constant motor block
   ``J_c = J + cK`` the free velocity is ``v_free = S⁻¹ (r_v + T r_w)`` and
   ``w_free = J_c⁻¹ r_w + Tᵀ v_free`` with ``T = cK J_c⁻¹`` and the Schur complement
-  ``S = M_k + cK − T cK`` (``M_k + cK`` when braked), inverted in closed form;
+  ``S = M* + cK − T cK`` (``M* + cK`` when braked), inverted in closed form; only M* = M(q*)
+  (one cosine) and the smooth forces change from one iterate of the fixed point to the next
+  (r_w, T and cK − T cK are the same), so an iterate costs four trigonometric calls in free
+  flight;
 - the percussions move the motors through the same coupling, ``w⁺ − w_free = Tᵀ (v⁺ − v_free)``;
 - the LCP is solved in closed form for one or two active constraints (the four supports of a
   2 × 2 P-matrix LCP, tried in the order of :func:`flexjoint_sim.lcp.solve_lcp`), and by
   :func:`~flexjoint_sim.lcp.solve_lcp` otherwise (more active constraints, or a numerically
   singular 2 × 2 Delassus matrix);
-- the fixed point of the Newton law on q_{k+1} re-evaluates only the active rows' gradients
-  (four trigonometric calls per iteration); at rest it stops after the first solve;
+- in contact, each iterate also re-evaluates the active rows' gradients at q̂ (two more
+  sine calls: the cosines are those of G(q̂)); at rest it stops after the first solve;
 - the direct projection is skipped without trigonometry when a bound on the gaps at q_{k+1}
   (from g(q_k), ∇g(q_k) and ∇²g of a tip half-plane) shows nothing to do, and is otherwise
   solved in closed form for one or two rows (mixed 1 × 1 / 2 × 2 LCPs), by
