@@ -4,20 +4,28 @@ Tolerances and why:
 - tip error on free phases ≤ 1e-4 m from round 2 on (the issue's figure);
 - λ within 5 % of ν_p on the settled part of constrained phases (consequence (16) of (12));
 - V (6) non-increasing on free and constrained phases up to the time-discretisation floor: the
-  plant is stepped by Moreau–Jean (first order) under a zero-order-hold command, so V does not
+  plant is stepped by Moreau–Jean (second order in free flight, first order through impacts
+  and contacts) under a zero-order-hold command (first order), so V does not
   reach 0 on moving phases but settles at ~1e-7 (h = 1 ms), a floor that shrinks ~15× when h is
   halved. Increments above 1e-9 per sample (1 % of that floor) would be real increases. On
   constrained phases this holds once the force target is steady. During the C³ force blend
   that follows t_f (task.slide_duration) the law is exactly passive in continuous time
   (test_controller.py: V̇ ≤ 0 along DOP853 with λ̇, λ̈ of the persistent contact), but the
   zero-order hold over the fast motor–spring mode (√(K/J) h ≈ 0.14) lets V rise by ~1e-6 at
-  h = 1 ms; that window is checked separately: its rise must shrink at least as the first-order
-  scheme's error (×2) when h is halved (measured ×3), i.e. it is discretisation, not the law;
+  h = 1 ms; that window is checked separately: its rise must shrink at least as a first-order
+  error (×2, the hold's) when h is halved (measured ×3.7), i.e. it is discretisation, not the
+  law;
 - V(τ₀ᵏ) bounded and not increasing: at h = 1 ms every cycle's V(τ₀) ≤ its first-round value,
   the mean of rounds 4–6 within 10 % of that of rounds 2–3 (no growth), spread ≤ 30 % (bounded
-  regime): from round 2 on, V(τ₀) takes two values ~9 % apart, as the first impact falls on one
-  sample or the next (t₀ on the 1 ms grid); at h = 0.5 ms that quantisation is gone and V(τ₀ᵏ)
-  is non-increasing cycle after cycle (relative 1e-6).
+  regime): from round 2 on, V(τ₀) takes two values ~5–9 % apart, as the first impact falls on
+  one sample or the next (t₀ on the 1 ms grid). From round 1 on V(τ₀) is a discretisation
+  residue (floor ~1e-8, wall ~2e-6 at h = 0.5 ms, against 4e-2 and 4e-4 in round 0), and that
+  grid effect remains at any h: at 0.5 ms rounds 2–6 are equal and 3.6 % (floor) / 8 % (wall)
+  above round 1, at 0.25 ms they alternate by ±2 % (with the first-order plant as well: +5 %
+  at 0.25 ms, where at 0.5 ms it happened to decrease). So at h = 0.5 ms V(τ₀ᵏ) is checked
+  non-increasing up to its own discretisation error, bounded per round by the difference
+  |V_h − V_h/2| with the 1 ms run (an error of order p ≥ 1 at h/2 is |V_h − V_h/2| / (2ᵖ − 1),
+  at most that): measured rises 6e-10 and 1.4e-7 against bounds 8e-8 and 2.8e-6.
 """
 
 from __future__ import annotations
@@ -164,9 +172,13 @@ def test_V_rise_in_force_blends_is_discretisation(paper_run, half_step_run):
     assert rise_h2 <= rise_h / 2.0, (rise_h, rise_h2)
 
 
-def test_theorem1_V_tau0_nonincreasing_without_impact_time_quantisation(half_step_run):
+def test_theorem1_V_tau0_nonincreasing_up_to_its_discretisation_error(paper_run, half_step_run):
     res, _ = half_step_run
+    coarse = paper_run[0]
     assert res.status == "ok" and len(res.cycles) == 12
     for added in (("floor",), ("wall",)):
         V = np.array([c.V_tau_0 for c in res.cycles if c.added == added])
-        assert np.all(V[1:] <= V[:-1] * (1.0 + 1e-6)), V
+        V_h = np.array([c.V_tau_0 for c in coarse.cycles if c.added == added])
+        error = np.abs(V_h - V)  # bounds the discretisation error of V at h/2 (docstring)
+        assert np.all(V[1:] <= V[:-1] + error[1:]), (V, error)
+        assert V[0] - V[1] >= 100.0 * error[1]  # round 0's decrease is far beyond it
