@@ -1,11 +1,14 @@
 """Step cost of the plant: µs per ``Plant.step`` (median of repeats), generic vs fast path, the
 fast path both compiled (numba) and interpreted.
 
-Cases: free motion (no active constraint), contact on both constraints (the tip pressed
-into the corner (0.7, 0) at static equilibrium, so both constraints enter every step's LCP), and
-sliding up the wall at 0.1 m/s pressed with 10 N (the torques of a Jᵀ-mapped push, recorded
-once and replayed, so that only the plant is timed; the Newton law's fixed point takes 4–6 LCP
-solves per step there, and the projection acts on most steps).
+Cases: free motion at rest (no active constraint; the step's fixed point stops after its first
+solve), free flight in motion (the motors servoed along a 1 Hz swing of ±0.2 rad, ~1.3 rad/s:
+the fixed point on M(q*) and the smooth forces takes 4 solves per step), contact on both
+constraints (the tip pressed into the corner (0.7, 0) at static equilibrium, so both
+constraints enter every step's LCP), and sliding up the wall at 0.1 m/s pressed with 10 N (the
+Newton law's fixed point takes 4–5 solves per step there, and the projection acts on most
+steps). The torques of the moving cases are recorded once and replayed, so that only the plant
+is timed.
 Also prints the kernel alone (plain floats, no array wrapping) to show where the time goes, and
 the cost of ``Plant.sample`` (the contract outputs the simulator publishes after every step).
 Times are the thread's CPU time, so that other processes on a shared machine inflate them less.
@@ -59,6 +62,25 @@ def free_motion(plant: Plant) -> tuple[PlantState, np.ndarray]:
     z = np.zeros(2)
     U = plant.model.G(q)
     return PlantState(0.0, q, z, q + plant.model.K_inv @ U, z.copy()), U
+
+
+def free_flight(plant: Plant, steps: int) -> tuple[PlantState, list[np.ndarray]]:
+    """From the paper's initial state, the motors servoed (PD, gravity compensated) along
+    θ_d = θ₀ + 0.2 sin(2πt) (1, −1) [rad] (link 2 keeps its direction, the tip stays well
+    inside Φ): the start state and the torques of ``steps`` steps."""
+    model = plant.model
+    q0 = np.array([1.5, -0.9])
+    z = np.zeros(2)
+    start = PlantState(0.0, q0, z, q0 + model.K_inv @ model.G(q0), z.copy())
+    s, torques = start, []
+    for k in range(steps):
+        theta_d = start.theta + 0.2 * np.sin(2.0 * np.pi * k * plant.h) * np.array([1.0, -1.0])
+        torques.append(model.G(s.q) + 200.0 * (theta_d - s.theta) - 20.0 * s.dtheta)
+        r = plant.step(s, torques[-1])
+        if r.active.any():
+            raise SystemExit("free flight: a constraint became active")
+        s = r.state
+    return start, torques
 
 
 def sliding_on_wall(plant: Plant, steps: int) -> tuple[PlantState, list[np.ndarray]]:
@@ -149,7 +171,8 @@ def measure(steps: int, repeats: int, generic_too: bool) -> dict[str, object]:
     out: dict[str, object] = {"jit": jit.ENABLED, "first": first_calls(fast)}
     generic = Plant.from_config(cfg, fast=False) if generic_too else None
     few = max(steps // 10, 50)
-    cases = (("free motion", free_motion), ("contact, both constraints", corner_equilibrium))
+    cases = (("free motion, at rest", free_motion),
+             ("contact, both constraints", corner_equilibrium))  # fmt: skip
     for name, make in cases:
         state, U = make(fast)
         expect = 0 if make is free_motion else fast.m
@@ -160,12 +183,14 @@ def measure(steps: int, repeats: int, generic_too: bool) -> dict[str, object]:
             "kernel": time_kernel(fast, state, U, steps, repeats),
             "generic": time_plant(generic, state, U, few, repeats) if generic else None,
         }
-    state, torques = sliding_on_wall(fast, steps)
-    out["sliding on the wall"] = {
-        "plant": time_plant(fast, state, torques, steps, repeats),
-        "kernel": None,
-        "generic": time_plant(generic, state, torques, few, repeats) if generic else None,
-    }
+    for name, record in (("free flight, moving", free_flight),
+                         ("sliding on the wall", sliding_on_wall)):  # fmt: skip
+        state, torques = record(fast, steps)
+        out[name] = {
+            "plant": time_plant(fast, state, torques, steps, repeats),
+            "kernel": None,
+            "generic": time_plant(generic, state, torques, few, repeats) if generic else None,
+        }
     state, U = corner_equilibrium(fast)
     few = max(steps // 4, 50)
     out["sample() (contact)"] = {
@@ -209,8 +234,8 @@ def main() -> int:
     )
     print(f"{'case':<26}{'generic':>10}{'interp.':>10}{'compiled':>10}{'ratio':>8}"
           f"{'kernel only: interp.':>22}{'compiled':>10}")  # fmt: skip
-    for name in ("free motion", "contact, both constraints", "sliding on the wall",
-                 "sample() (contact)"):  # fmt: skip
+    for name in ("free motion, at rest", "free flight, moving", "contact, both constraints",
+                 "sliding on the wall", "sample() (contact)"):  # fmt: skip
         g = here[name]["generic"]  # type: ignore[index]
         i = interp[name]  # type: ignore[index]
         c = comp[name] if comp else {"plant": None, "kernel": None}  # type: ignore[index]
