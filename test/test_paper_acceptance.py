@@ -19,13 +19,13 @@ Tolerances and why:
   the mean of rounds 4–6 within 10 % of that of rounds 2–3 (no growth), spread ≤ 30 % (bounded
   regime): from round 2 on, V(τ₀) takes two values ~5–9 % apart, as the first impact falls on
   one sample or the next (t₀ on the 1 ms grid). From round 1 on V(τ₀) is a discretisation
-  residue (floor ~1e-8, wall ~2e-6 at h = 0.5 ms, against 4e-2 and 4e-4 in round 0), and that
+  residue (floor ~2e-8, wall ~2e-6 at h = 0.5 ms, against 4e-2 and 5e-4 in round 0), and that
   grid effect remains at any h: at 0.5 ms rounds 2–6 are equal and 3.6 % (floor) / 8 % (wall)
-  above round 1, at 0.25 ms they alternate by ±2 % (with the first-order plant as well: +5 %
-  at 0.25 ms, where at 0.5 ms it happened to decrease). So at h = 0.5 ms V(τ₀ᵏ) is checked
+  above round 1, at 0.25 ms they alternate by ±2 % (with the first-order plant as well: +5 % /
+  +3 % at 0.25 ms, where at 0.5 ms it happened to decrease). So at h = 0.5 ms V(τ₀ᵏ) is checked
   non-increasing up to its own discretisation error, bounded per round by the difference
   |V_h − V_h/2| with the 1 ms run (an error of order p ≥ 1 at h/2 is |V_h − V_h/2| / (2ᵖ − 1),
-  at most that): measured rises 6e-10 and 1.4e-7 against bounds 8e-8 and 2.8e-6.
+  at most that): measured rises 6e-10 and 1.4e-7 against bounds 7e-8 and 2.8e-6.
 """
 
 from __future__ import annotations
