@@ -843,8 +843,8 @@ class TwoLinkKernel:
             impulse = (za, zb) if ib >= 0 else (za, 0.0) if ia == 0 else (0.0, za)
         else:
             impulse = self._rows_impulse(ia, za, ib, zb)
-        if method == _EMPTY:
-            lcp = LCP_EMPTY
+        if method == _EMPTY and status == _SOLVED:  # (free flight whose fixed point failed:
+            lcp = LCP_EMPTY  # "inaccurate" with method "empty", as on the generic path)
         else:
             lcp = _lcp_result(_STATUSES[status], _METHODS[method], residual, size)
         return (nq1, nq2, n1, n2, nt1, nt2, nw1, nw2, impulse, mask, lcp, contact)
@@ -894,7 +894,7 @@ class TwoLinkKernel:
             impulse = impulses[-1]
         lcp = (
             LCP_EMPTY
-            if method == _EMPTY
+            if method == _EMPTY and status == _SOLVED
             else LCPResult(_STATUSES[status], _METHODS[method], residual, size)
         )
         return (nq1, nq2, n1, n2, nt1, nt2, nw1, nw2, impulse, mask, lcp, contact)
