@@ -9,20 +9,29 @@ the same values. Compiled code is cached on disk (``cache=True``: next to the so
 user's cache directory when that is read-only), so only the first process after an install pays
 the compilation (``python -m flexjoint_common.jit`` does it ahead of time; ``make venv`` runs it).
 
+numba keys a cached compilation on its own source file only: a kernel compiled into another one
+(the plant step inside the compiled closed loop) would go on running the old code after an
+edit or a ``git pull``, or fail on a changed signature. :func:`invalidate_stale_cache` therefore
+keys the whole cache on the contents of every kernel source (:data:`KERNEL_SOURCES`) and drops
+the project's cached compilations when any of them changed (at import, ~1 ms).
+
 ``FLEXJOINT_JIT``: ``auto`` (default: compile if numba imports), ``0`` (never), ``1`` (numba is
 required: an ImportError otherwise).
 """
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import importlib
 import os
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any, TypeVar
 
-__all__ = ["ENABLED", "MODE", "njit", "warm_up"]
+__all__ = ["ENABLED", "KERNEL_SOURCES", "MODE", "invalidate_stale_cache", "njit", "warm_up"]
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -69,7 +78,56 @@ def _skip_blas_probe() -> None:
             del sys.modules[key]
 
 
+#: Every source file holding compiled functions (relative to the repository / install root;
+#: test_jit checks that it lists exactly the files that use :func:`njit`).
+KERNEL_SOURCES = (
+    "flexjoint_common/model.py",
+    "flexjoint_control/headless/compiled_loop.py",
+    "flexjoint_control/law/law_two_link.py",
+    "flexjoint_control/task/blends.py",
+    "flexjoint_control/task/geometry.py",
+    "flexjoint_control/task/phase_machine.py",
+    "flexjoint_control/task/plan.py",
+    "flexjoint_control/task/segments.py",
+    "flexjoint_sim/step_two_link.py",
+)
+ROOT = Path(__file__).resolve().parents[1]
+_STAMP = "flexjoint_jit_sources.sha256"
+
+
+def invalidate_stale_cache(root: Path = ROOT, sources: Sequence[str] = KERNEL_SOURCES) -> bool:
+    """Drop numba's cached compilations (``*.nbi``, ``*.nbc`` next to ``sources``) when the
+    contents of ``sources`` changed since they were cached; True if it dropped them. A cache
+    that cannot be written (a read-only install) is left alone: numba then caches elsewhere,
+    keyed on the installed files, which an install replaces all together."""
+    digest = hashlib.sha256()
+    for rel in sources:
+        with contextlib.suppress(OSError):
+            digest.update(rel.encode() + b"\0" + (root / rel).read_bytes())
+    key = digest.hexdigest()
+    stamp = root / sources[0]
+    stamp = stamp.parent / "__pycache__" / _STAMP
+    try:
+        if stamp.read_text() == key:
+            return False
+    except OSError:
+        pass
+    try:
+        for directory in {(root / rel).parent / "__pycache__" for rel in sources}:
+            for cached in (*directory.glob("*.nbi"), *directory.glob("*.nbc")):
+                cached.unlink(missing_ok=True)
+        stamp.parent.mkdir(parents=True, exist_ok=True)
+        tmp = stamp.with_name(f"{_STAMP}.{os.getpid()}")
+        tmp.write_text(key)
+        tmp.replace(stamp)
+    except OSError:
+        return False
+    return True
+
+
 _numba = _load_numba()
+if _numba is not None:
+    invalidate_stale_cache()
 #: Whether :func:`njit` compiles (numba imported and not disabled).
 ENABLED: bool = _numba is not None
 

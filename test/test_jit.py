@@ -44,6 +44,43 @@ def test_jit_mode_is_validated() -> None:
     assert "FLEXJOINT_JIT must be auto, 0 or 1" in proc.stderr
 
 
+def test_kernel_sources_are_every_file_with_compiled_functions() -> None:
+    used = {p.relative_to(jit.ROOT).as_posix() for pkg in ("flexjoint_common", "flexjoint_bag",
+            "flexjoint_sim", "flexjoint_control", "flexjoint_tools")
+            for p in (jit.ROOT / pkg).rglob("*.py")
+            if "njit" in p.read_text(encoding="utf-8") and p.name != "jit.py"}  # fmt: skip
+    assert used == set(jit.KERNEL_SOURCES)
+
+
+def test_a_changed_kernel_source_drops_every_cached_compilation(tmp_path: Path) -> None:
+    """numba keys a cache on its own file: the plant step compiled into the closed loop must
+    not outlive an edit of the plant (the stale loop ran the old step, or failed)."""
+    sources = ("pkg/a.py", "pkg/sub/b.py")
+    for rel in sources:
+        (tmp_path / rel).parent.mkdir(parents=True)
+        (tmp_path / rel).write_text("x = 1\n")
+    caches = [tmp_path / "pkg/__pycache__/a.f-1.py311.nbi",
+              tmp_path / "pkg/__pycache__/a.f-1.py311.1.nbc",
+              tmp_path / "pkg/sub/__pycache__/b.g-3.py311.nbi"]  # fmt: skip
+    other = tmp_path / "pkg/__pycache__/a.cpython-311.pyc"
+
+    def fill() -> None:
+        for c in (*caches, other):
+            c.parent.mkdir(exist_ok=True)
+            c.write_bytes(b"cache")
+
+    fill()
+    assert jit.invalidate_stale_cache(tmp_path, sources)  # no stamp yet: nothing known valid
+    assert not any(c.exists() for c in caches) and other.exists()
+    fill()
+    assert not jit.invalidate_stale_cache(tmp_path, sources)  # unchanged sources: kept
+    assert all(c.exists() for c in caches)
+    (tmp_path / "pkg/sub/b.py").write_text("x = 2\n")  # the inner kernel edited
+    assert jit.invalidate_stale_cache(tmp_path, sources)
+    assert not any(c.exists() for c in caches) and other.exists()
+    assert not jit.invalidate_stale_cache(tmp_path, sources)
+
+
 @pytest.mark.skipif(not jit.ENABLED, reason="numba not enabled (FLEXJOINT_JIT=0 or missing)")
 def test_closed_loop_run_is_bit_identical_compiled_and_interpreted(tmp_path: Path) -> None:
     cfg_path = str(default_config_path())
