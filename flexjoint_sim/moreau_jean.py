@@ -33,7 +33,8 @@ rigid-body terms). Its first iterate is (q_k, v_k), i.e. the explicit variant; e
 evaluates M*, f̃ (and ∇g) at the previous iterate, and the iteration stops when an iterate
 moves by at most ``FIXED_POINT_RTOL`` max(1, ‖q_k‖∞) in q and in hθ v (below). The smooth part
 contracts with ρ ≈ hθ ‖∂f/∂v‖ / ‖M‖ ≈ hθ 2a‖v‖ / λ_min(M) (≈ 1e-3 at 1.5 rad/s): a free step
-in motion takes 4 solves, one at rest (v⁺ = v_k = 0: the first iterate is the fixed point).
+in motion converges in a few solves, one at rest (v⁺ = v_k = 0: the first iterate is the fixed
+point); ``bench/plant_step.py`` times the cases.
 
 **Active set.** Constraint i enters the step's LCP when its predicted gap
 ``g_i,k + h θ ġ_i,k ≤ activation_tolerance`` (ġ_k = ∇g(q_k) v_k), or when it is in persistent

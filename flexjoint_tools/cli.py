@@ -14,7 +14,7 @@ from flexjoint_common.schema import ConfigError
 
 __all__ = ["main"]
 
-# name -> (help, module, function adding the arguments, function running it)
+# a subcommand: (help, function adding its arguments, function running it -> exit status)
 Command = tuple[str, Callable[[argparse.ArgumentParser], None], Callable[[argparse.Namespace], int]]
 
 

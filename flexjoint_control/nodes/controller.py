@@ -1,75 +1,7 @@
 """Controller node ``controller``: the switching controller (4)–(5) (or the rigid baseline) on
 the arm's topics of CONTRACT.md, one ``motor_command`` per sample.
 
-Run::
-
-    ros2 run flexjoint controller --ros-args --params-file config/paper.yaml
-    python -m flexjoint_control.nodes.controller --ros-args --params-file config/paper.yaml \\
-        -p control.law:=rigid
-
-Configuration
-    The sections ``arm``, ``constraints``, ``control`` and ``task`` of the parameter file (see
-    :mod:`flexjoint_control.nodes.common`); ``-p control.law:=rigid`` selects the baseline. An
-    invalid configuration prints ``controller: invalid configuration: <key>: <reason>`` and
-    exits with status 2. Node parameters (read-only): ``config_file``, ``qos_reliability``,
-    ``executor`` (``events`` | ``single``, default ``events``: rclpy.experimental.EventsExecutor
-    driven by ``spin_once``), ``stale_timeout`` (s, default 0.01: no sample for this long while
-    commanding is reported as stale states), ``diagnostics_period`` (s, default 1),
-    ``state_depth`` (keep-last depth of the three state subscriptions, default 1: a controller
-    that falls behind answers the newest sample instead of working through a backlog of
-    samples whose deadlines have passed; the contract's publishers offer depth 10),
-    ``start_delay`` (s, default 0.3: after start-up the node warms its per-sample path up and
-    waits this long, and until its ``motor_command`` is matched by the arm, before it reports
-    itself ready in its diagnostics (state ``starting`` -> ``waiting_for_origin``); the
-    supervisor chooses the origin only then, so that the first commands are not delayed by
-    discovery traffic or first-call costs, which would miss deadlines of a running arm),
-    ``restart_gap`` (s, default 0.5: a sample of a braked arm stamped more than this after the
-    previous one ends the task, as stamps going backwards do; see below).
-
-Topics (QoS of CONTRACT.md)
-    Subscribes ``joint_states``, ``motor_states``, ``constraint_states`` (raw: parsed from
-    their CDR bytes by :func:`flexjoint_common.ros.io.joint_state_from_cdr`) and
-    ``task_phase``; publishes ``motor_command`` (stamp = the sample's, names = ``arm.joints``,
-    ``effort`` = U, position/velocity empty), then ``lyapunov`` (V of (6)), and its own status
-    ``controller`` on ``diagnostics`` every ``diagnostics_period``.
-
-Per sample
-    The three state messages with one stamp make a Sample (older incomplete ones are dropped and
-    counted). Its time is t = stamp − t₀ (no sample period is assumed anywhere: the phase
-    machine, its dwells and the reference advance with the stamps, at any rate, jittered or
-    not), with the origin t₀ chosen by the supervisor and
-    carried by ``task_phase`` (keys ``origin_ns``, ``task``): before the origin is known nothing
-    is published (the arm stays ``waiting``, braked); then every sample stamped ≥ t₀ goes
-    through a replica of the supervisor's
-    :class:`~flexjoint_control.task.phase_machine.PhaseMachine`
-    (same code, same samples → same decisions, V(τ₀) from the same law) and the law of
-    ``control.law``, without any round trip to the supervisor. ``task_phase`` announcements are
-    compared with the replica's transitions (sample stamp, cycle, phase, active); a
-    disagreement is logged and counted; if this node lost samples (a gap in the stamps) or joined
-    the task late, the replica takes the supervisor's machine state, which every announcement
-    carries (:mod:`flexjoint_control.task.phase_sync`): no such disagreement outlives the
-    supervisor's next message. V (6) risen more than ``control.V_rise_limit`` above its value at
-    the task's first sample (a divergence) is logged and counted; with ``control.V_rise_action:
-    stop`` nothing more is commanded in that task (state ``V_rise_limit``): the arm latches its
-    fault after ``max_missed_commands`` periods and brakes, and the supervisor ends the task.
-
-Bad input never stops the node: undecodable messages, samples whose names do not match the
-configuration, core errors and non-finite commands publish nothing (logged, counted). A sample
-re-published with the stamp already answered (lockstep, the arm waiting) gets the same command
-again. No sample for ``stale_timeout`` while commanding is reported (state ``stale`` in its
-diagnostics, counter ``stale_events``, a warning); nothing is published meanwhile (a command
-answers a sample), and commanding resumes with the states. Stamps going backwards (the arm
-restarted: lockstep) or jumping forward by more than ``restart_gap`` onto a braked arm
-(``motor_states.effort`` all 0: the arm restarted in realtime, whose stamps are the system
-clock, and waits) reset the replica: that sample and later ones are not answered with the old
-task's reference; the controller waits for the supervisor's next task (a new ``task`` id), which
-the supervisor starts on the same samples. A jump onto an arm still running (a stall of the arm
-or of this node) is only reported. The arm's ``diagnostics`` state ``fault`` (status ``arm`` or
-``<node>: arm``, stamped after the task's origin) stops the commands at once (state
-``arm_fault``), as a ``task_phase`` ``"event": "end"`` of the task does: nothing is published
-into a faulted arm; once it is reset, the supervisor starts a new task and the controller
-follows it. The node imports nothing from flexjoint_sim: it runs unchanged against a hardware
-driver.
+Operating manual (parameters, topics, states, logs): ``docs/NODES.md``, section ``controller``.
 """
 
 from __future__ import annotations

@@ -1,56 +1,6 @@
 """Replay node ``replay``: a bag's contract topics published again, with their recorded timing.
 
-Run::
-
-    replay BAG [--topics T ...] [--rate R] [--loop] [--start S] [--duration D] [--lockstep]
-           [--wait-for-subscribers] [--namespace NS] [--qos-reliability reliable|best_effort]
-           [--ros-args ...]
-    flexjoint replay BAG ...                       # the same, without --ros-args
-
-Typical uses: recorded states into a new controller (``--topics joint_states motor_states
-constraint_states``), or recorded torques into the simulator (``--topics motor_command``).
-
-What is published
-    The recorded serialized (CDR) bytes, as they are in the bag (:class:`~flexjoint_bag.
-    BagReader` with ``raw=True``; no decoding or re-encoding), on the contract's names relative
-    to the node's namespace (``/joint_states`` in the bag -> ``<ns>/joint_states``; ``/clock``
-    stays absolute), with the contract's QoS (keep-last 10, volatile, ``--qos-reliability`` /
-    the ROS parameter ``qos_reliability``; ``task_phase`` transient-local, depth 1). Messages go
-    out in the bag's order (the order they were written: log-time order for flexjoint's
-    writers), each at an absolute deadline: start + (log_time − window start) / R, so the
-    recorded gaps are kept, scaled by 1/R, and a late message does not shift the later ones
-    (when behind, messages go out back to back, still in order). ``--loop`` starts the window
-    again after its length (the last gap repeated); stamps then repeat, which an arm refuses
-    for ``motor_command`` (stale stamps).
-
-Window
-    ``--start S`` skips the first S seconds of the bag (log time from the bag's first message),
-    ``--duration D`` stops D seconds of log time later.
-
-``--lockstep``
-    Replays commands into an arm that steps on them (the simulator's ``lockstep`` mode): each
-    ``motor_command`` goes out only once the arm's ``joint_states`` has reached its stamp (the
-    first one once the arm is discovered), so exactly one command per step arrives whatever the
-    machine's load; ``--rate`` then only caps the speed. The bag's stamps must be the arm's
-    (sim time from t = 0, as ``flexjoint run`` records them). Needs ``motor_command`` among the
-    topics, and neither ``joint_states`` (the replay waits on it) nor ``--loop``.
-
-``--wait-for-subscribers``
-    Waits (indefinitely, until Ctrl-C) until every replayed topic has a matched subscription
-    before the first message, so that nothing is lost to discovery.
-
-Refusals (status 2, a message on stderr, nothing published; checked before ROS starts)
-    Unreadable bag; a requested topic the bag does not hold; a topic outside the contract; a
-    type other than the contract's; a type hash (RIHS01) other than the installed/vendored one
-    (:func:`flexjoint_common.msgdefs.type_hash`: the bag was recorded with another message
-    definition); a first message that does not deserialize as its type; R not > 0 or not
-    finite, S < 0, D not > 0; a window past the bag's end. While playing, a message that is not
-    CDR (its encapsulation header) stops the replay before it is published (status 2).
-
-Discovery stays on this machine (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) unless the
-environment sets the range. SIGINT / SIGTERM stop it cleanly (status 0). At the end, reliable
-publishers wait (up to 5 s) for their subscribers' acknowledgements. ROS is imported only when
-the replay starts, so the bag checks (and ``flexjoint --help``) work without it.
+Operating manual (parameters, topics, states, logs): ``docs/NODES.md``, section ``replay``.
 """
 
 from __future__ import annotations
