@@ -176,7 +176,7 @@ class DiagMsg:
 
 
 @dataclass(frozen=True, slots=True)
-class Phase:
+class ProbeSpan:
     """A span of the run, by receive time [ns], with what was sent in it."""
 
     name: str
@@ -196,10 +196,10 @@ class Recording:
     clock: list[int] = field(default_factory=list)  # /clock stamps [ns]
     sent: dict[int, Array] = field(default_factory=dict)  # valid commands: stamp -> U (config)
     published: list[int] = field(default_factory=list)  # publish time of every command [ns]
-    phases: list[Phase] = field(default_factory=list)
+    phases: list[ProbeSpan] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)  # unexpected faults etc.
 
-    def phase(self, name: str) -> Phase | None:
+    def phase(self, name: str) -> ProbeSpan | None:
         return next((p for p in reversed(self.phases) if p.name == name), None)
 
     @property
@@ -233,13 +233,13 @@ def _fmt_names(names: Sequence[str]) -> str:
 
 
 # --- columns --------------------------------------------------------------------------------------
-def _in(msgs: Sequence[Any], phase: Phase | None) -> list[Any]:
+def _in(msgs: Sequence[Any], phase: ProbeSpan | None) -> list[Any]:
     if phase is None:
         return []
     return [m for m in msgs if phase.start_ns <= m.recv_ns < phase.end_ns]
 
 
-def _fresh(msgs: Sequence[StateMsg], phase: Phase | None) -> list[StateMsg]:
+def _fresh(msgs: Sequence[StateMsg], phase: ProbeSpan | None) -> list[StateMsg]:
     """The samples first received in ``phase``: re-publications of a held sample (same stamp,
     sim time) count once, where they first arrived."""
     if phase is None:
@@ -285,7 +285,7 @@ def _number(value: str | None) -> float | None:
         return None
 
 
-def _statuses(rec: Recording, phase: Phase | None = None) -> list[dict[str, str]]:
+def _statuses(rec: Recording, phase: ProbeSpan | None = None) -> list[dict[str, str]]:
     msgs = rec.diag if phase is None else _in(rec.diag, phase)
     return [d.status for d in msgs if d.status is not None]
 
@@ -1128,12 +1128,12 @@ class _Probe:
         now = time.perf_counter_ns()
         if self.rec.phases and self.rec.phases[-1].end_ns == -1:
             self.end()
-        self.rec.phases.append(Phase(name, now, -1))
+        self.rec.phases.append(ProbeSpan(name, now, -1))
         return now
 
     def end(self) -> None:
         p = self.rec.phases[-1]
-        self.rec.phases[-1] = Phase(p.name, p.start_ns, time.perf_counter_ns())
+        self.rec.phases[-1] = ProbeSpan(p.name, p.start_ns, time.perf_counter_ns())
 
     def diag_after(self, t_ns: int, pred: Callable[[dict[str, str]], bool],
                    timeout: float | None = None) -> dict[str, str] | None:  # fmt: skip

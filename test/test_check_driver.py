@@ -24,7 +24,7 @@ from flexjoint_common.model import build_model
 from flexjoint_tools import check_driver as cd
 from flexjoint_tools.check_driver import (
     DiagMsg,
-    Phase,
+    ProbeSpan,
     Recording,
     StateMsg,
     WrenchMsg,
@@ -190,7 +190,7 @@ def test_diagnostics_rate_keys_and_states():
 def _running(rec: Recording) -> None:
     """Turn the recording into waiting (first 300 samples) then running on sent commands."""
     rng = np.random.default_rng(1)
-    rec.phases = [Phase("waiting", T0, T0 + 300 * H_NS), Phase("running", T0 + 300 * H_NS,
+    rec.phases = [ProbeSpan("waiting", T0, T0 + 300 * H_NS), ProbeSpan("running", T0 + 300 * H_NS,
                                                                 T0 + 10**12)]  # fmt: skip
     for i in range(300, len(rec.motor)):
         prev = rec.motor[i - 1].stamp_ns
@@ -230,8 +230,8 @@ def _probe_run(*, saturates: bool = True, counts_saturated: bool = True,
     rec = synthetic(1500)
     rng = np.random.default_rng(2)
     bounds = {"running": (300, 900), "saturation": (900, 1200), "rejection": (1200, 1500)}
-    rec.phases = [Phase("waiting", T0, T0 + 300 * H_NS)] + [
-        Phase(name, T0 + a * H_NS, T0 + b * H_NS) for name, (a, b) in bounds.items()
+    rec.phases = [ProbeSpan("waiting", T0, T0 + 300 * H_NS)] + [
+        ProbeSpan(name, T0 + a * H_NS, T0 + b * H_NS) for name, (a, b) in bounds.items()
     ]
     saturated: list[tuple[int, np.ndarray]] = []
     malformed = ["nan", "wrong_size", "unknown_name"]
@@ -403,8 +403,8 @@ def test_bad_arguments_exit_2(ros_domain_id, tmp_path):
 def _faulted(rec: Recording, n_held: int, *, brakes: bool = True) -> cd.FaultRun:
     """Commands stop after sample 499: U held on ``n_held`` samples, then brakes (or not)."""
     U = np.array([2.5, 2.0])
-    rec.phases = [Phase("fault", T0 + 500 * H_NS, T0 + 1200 * H_NS),
-                  Phase("reset", T0 + 1200 * H_NS, T0 + 10**12)]  # fmt: skip
+    rec.phases = [ProbeSpan("fault", T0 + 500 * H_NS, T0 + 1200 * H_NS),
+                  ProbeSpan("reset", T0 + 1200 * H_NS, T0 + 10**12)]  # fmt: skip
     for i in range(400, 500):  # running on time before the stop
         rec.sent[rec.motor[i - 1].stamp_ns] = U
         replace(rec.motor, i, effort=tuple(U))
