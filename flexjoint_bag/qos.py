@@ -104,13 +104,9 @@ class QosProfile:
         return tuple(QosProfile.from_dict(entry) for entry in value)
 
 
-QOS_DEFAULT = QosProfile(depth=contract.QOS_DEPTH)
-QOS_LATCHED = QosProfile(durability="transient_local", depth=contract.TASK_PHASE_DEPTH)
-
-
-def contract_qos(topic: str, reliability: str = contract.QOS_RELIABLE) -> QosProfile:
-    """The contract's QoS for ``topic``: keep-last 10, volatile; ``task_phase`` transient-local,
-    depth 1. ``reliability`` follows the nodes' ``qos_reliability`` parameter."""
-    latched = topic.rstrip("/").rpartition("/")[2] == contract.TASK_PHASE
-    base = QOS_LATCHED if latched else QOS_DEFAULT
-    return QosProfile(reliability, base.durability, base.history, base.depth)
+def offered_qos(topic: str, reliability: str = contract.QOS_RELIABLE) -> QosProfile:
+    """The profile the contract's publisher of ``topic`` offers, as the bag's metadata stores it
+    (:data:`flexjoint_common.contract.TOPIC_QOS`: keep-last 10, volatile; ``task_phase``
+    transient-local, depth 1). ``reliability`` follows the nodes' ``qos_reliability``."""
+    durability, depth = contract.topic_qos(topic)
+    return QosProfile(reliability, durability, "keep_last", depth)

@@ -29,7 +29,7 @@ from flexjoint_bag.mcap import (
     _McapFile,
 )
 from flexjoint_bag.metadata import TopicInfo, _bag_metadata, _write_metadata_yaml, _yaml_text
-from flexjoint_bag.qos import QosProfile, contract_qos
+from flexjoint_bag.qos import QosProfile, offered_qos
 from flexjoint_bag.topics import TOPIC_NAME, absolute_topic
 from flexjoint_common import msgdefs
 from flexjoint_common.msgdefs import cdr
@@ -308,7 +308,7 @@ class BagWriter:
     def create_topic(self, name: str, type_name: str, *, qos: QosProfile | None = None) -> None:
         """Add a topic (``name`` relative or absolute; stored absolute, as rosbag2 does).
 
-        ``type_name`` is ``pkg/msg/Type``; ``qos`` defaults to :func:`contract_qos`. Creating an
+        ``type_name`` is ``pkg/msg/Type``; ``qos`` defaults to :func:`offered_qos`. Creating an
         existing topic again with the same type and QoS does nothing.
         """
         if self._create_topic(name, type_name, qos):
@@ -341,7 +341,7 @@ class BagWriter:
             type_hash = msgdefs.type_hash(full_type)
         except (ValueError, msgdefs.MsgDefError) as exc:
             raise BagError(f"topic {topic}: {exc}") from None
-        qos = contract_qos(topic) if qos is None else qos
+        qos = offered_qos(topic) if qos is None else qos
         if not isinstance(qos, QosProfile):
             raise BagError(f"topic {topic}: qos must be a QosProfile, got {type(qos).__name__}")
         existing = self._by_name.get(topic)

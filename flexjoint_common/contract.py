@@ -31,15 +31,19 @@ __all__ = [
     "QOS_RELIABILITY_CHOICES",
     "QOS_RELIABILITY_PARAM",
     "QOS_RELIABLE",
+    "QOS_TRANSIENT_LOCAL",
+    "QOS_VOLATILE",
     "RESET_FAULT",
     "RUNNING",
     "TASK_PHASE",
     "TASK_PHASE_DEPTH",
+    "TOPIC_QOS",
     "TOPIC_TYPES",
     "WAITING",
     "WORLD_FRAME",
     "is_arm_status",
     "status_key",
+    "topic_qos",
 ]
 
 CONTRACT_VERSION = 1
@@ -94,6 +98,23 @@ QOS_BEST_EFFORT = "best_effort"
 QOS_RELIABILITY_CHOICES = (QOS_RELIABLE, QOS_BEST_EFFORT)
 QOS_DEPTH = 10  # keep-last depth of every topic but task_phase (ROS system default)
 TASK_PHASE_DEPTH = 1  # task_phase: transient-local, reliable, keep-last 1
+QOS_VOLATILE, QOS_TRANSIENT_LOCAL = "volatile", "transient_local"
+#: The contract's QoS of each topic: (durability, keep-last depth). The reliability is the nodes'
+#: ``qos_reliability`` parameter (task_phase: always reliable). rclpy's profiles
+#: (:mod:`flexjoint_common.ros.io`) and the bag's offered profiles (:mod:`flexjoint_bag.qos`) are
+#: built from this table (:func:`topic_qos`).
+TOPIC_QOS: dict[str, tuple[str, int]] = {
+    **{topic: (QOS_VOLATILE, QOS_DEPTH) for topic in TOPIC_TYPES},
+    TASK_PHASE: (QOS_TRANSIENT_LOCAL, TASK_PHASE_DEPTH),
+}
+
+
+def topic_qos(topic: str) -> tuple[str, int]:
+    """(durability, depth) of :data:`TOPIC_QOS` for a topic, namespaced or not (by its last
+    name); volatile, keep-last :data:`QOS_DEPTH` for a topic outside the contract."""
+    name = topic.rstrip("/").rpartition("/")[2]
+    return TOPIC_QOS.get(name, (QOS_VOLATILE, QOS_DEPTH))
+
 
 # --- arm states (diagnostics key "state") ------------------------------------------------------
 WAITING = "waiting"

@@ -36,7 +36,7 @@ from flexjoint_bag import (
     BagReader,
     BagWriter,
     QosProfile,
-    contract_qos,
+    offered_qos,
     repair,
 )
 from flexjoint_common import contract, msgdefs
@@ -171,7 +171,7 @@ def test_every_contract_topic_round_trips_through_rosbags_and_bagreader(tmp_path
         info = reader.topics[absolute(topic)]
         assert info.type == type_name
         assert info.count == sum(1 for t, *_ in messages if t == topic)
-        assert info.qos == contract_qos(topic)
+        assert info.qos == offered_qos(topic)
         assert info.type_hash == share_hash(type_name)
     # the .mcap file alone reads the same
     assert [m[:3] for m in BagReader(bag / "run_0.mcap").messages()] == [m[:3] for m in got]
@@ -851,14 +851,14 @@ def test_bad_messages_are_refused_without_damage(tmp_path: Path) -> None:
 
 def test_qos_profile_yaml_forms_round_trip() -> None:
     for qos in (QosProfile(), QosProfile("best_effort", "transient_local", "keep_last", 1),
-                contract_qos("/arm/task_phase", "best_effort")):  # fmt: skip
+                offered_qos("/arm/task_phase", "best_effort")):  # fmt: skip
         text = QosProfile.dump_list([qos])
         assert QosProfile.parse_list(text) == (qos,)
         assert QosProfile.parse_list([qos.to_dict()]) == (qos,)
         (parsed,) = parse_qos(text)
         assert (parsed.reliability.name.lower(), parsed.durability.name.lower(), parsed.depth) == (
             qos.reliability, qos.durability, qos.depth)
-    assert contract_qos("/arm/task_phase") == QosProfile(durability="transient_local", depth=1)
+    assert offered_qos("/arm/task_phase") == QosProfile(durability="transient_local", depth=1)
     # version-8 metadata stored the rmw enum integers
     v8 = {"history": 1, "depth": 5, "reliability": 2, "durability": 1}
     assert QosProfile.from_dict(v8) == QosProfile("best_effort", "transient_local", depth=5)

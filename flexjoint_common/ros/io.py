@@ -40,14 +40,16 @@ from std_msgs.msg import Float64, String
 from flexjoint_common.contract import (
     ARM_DIAGNOSTIC_NAME,
     FAULT,
+    JOINT_STATES,
     QOS_BEST_EFFORT,
-    QOS_DEPTH,
     QOS_RELIABILITY_CHOICES,
     QOS_RELIABLE,
+    QOS_TRANSIENT_LOCAL,
     RUNNING,
-    TASK_PHASE_DEPTH,
+    TASK_PHASE,
     WORLD_FRAME,
     is_arm_status,
+    topic_qos,
 )
 from flexjoint_common.msgdefs.cdr import (
     encode_clock,
@@ -96,6 +98,25 @@ _NS = 1_000_000_000
 
 
 # --- QoS ----------------------------------------------------------------------------------------
+def _rclpy_qos(topic: str, reliability: str) -> QoSProfile:
+    """The rclpy profile of ``topic`` in the contract's table (:func:`contract.topic_qos`)."""
+    durability, depth = topic_qos(topic)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=depth,
+        reliability=(
+            ReliabilityPolicy.BEST_EFFORT
+            if reliability == QOS_BEST_EFFORT
+            else ReliabilityPolicy.RELIABLE
+        ),
+        durability=(
+            DurabilityPolicy.TRANSIENT_LOCAL
+            if durability == QOS_TRANSIENT_LOCAL
+            else DurabilityPolicy.VOLATILE
+        ),
+    )
+
+
 def contract_qos(reliability: str = QOS_RELIABLE) -> QoSProfile:
     """The contract's topic QoS: keep-last 10, volatile, ``reliable`` or ``best_effort``."""
     if reliability not in QOS_RELIABILITY_CHOICES:
@@ -103,26 +124,12 @@ def contract_qos(reliability: str = QOS_RELIABLE) -> QoSProfile:
             f"qos_reliability: must be one of {', '.join(QOS_RELIABILITY_CHOICES)}; "
             f"got {reliability!r}"
         )
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST,
-        depth=QOS_DEPTH,
-        reliability=(
-            ReliabilityPolicy.BEST_EFFORT
-            if reliability == QOS_BEST_EFFORT
-            else ReliabilityPolicy.RELIABLE
-        ),
-        durability=DurabilityPolicy.VOLATILE,
-    )
+    return _rclpy_qos(JOINT_STATES, reliability)
 
 
 def task_phase_qos() -> QoSProfile:
     """``task_phase``: reliable, transient-local, keep-last 1 (late joiners get the phase)."""
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST,
-        depth=TASK_PHASE_DEPTH,
-        reliability=ReliabilityPolicy.RELIABLE,
-        durability=DurabilityPolicy.TRANSIENT_LOCAL,
-    )
+    return _rclpy_qos(TASK_PHASE, QOS_RELIABLE)
 
 
 # --- stamps -------------------------------------------------------------------------------------
