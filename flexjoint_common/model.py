@@ -24,7 +24,9 @@ from flexjoint_common.config import ArmParams
 from flexjoint_common.jit import ENABLED as JIT_ENABLED
 from flexjoint_common.jit import njit
 
-__all__ = ["ArmModel", "TwoLinkArm", "build_model", "ik_jet", "ik_jet_generic"]
+__all__ = [
+    "IK_OK", "ArmModel", "TwoLinkArm", "build_model", "ik_jet", "ik_jet_generic", "ik_jet_two_link",
+]  # fmt: skip
 
 Array = NDArray[np.float64]
 
@@ -286,7 +288,7 @@ class TwoLinkArm(ArmModel):
         return np.stack([z.real, z.imag], axis=1)
 
     def ik_jet(self, p_jet: Array, elbow: float) -> Array:
-        """:func:`ik_jet` in closed form up to the 4th derivative (:func:`_ik_jet_two_link`).
+        """:func:`ik_jet` in closed form up to the 4th derivative (:func:`ik_jet_two_link`).
 
         Raises ValueError on an unreachable target or a singular configuration, with the
         messages of :meth:`_ik`.
@@ -299,11 +301,11 @@ class TwoLinkArm(ArmModel):
             return ik_jet_generic(self, pj, elbow)
         if JIT_ENABLED:
             out = np.empty((rows, 2))
-            if _ik_jet_two_link(self.l1, self.l2, float(elbow), pj, out) == _IK_OK:
+            if ik_jet_two_link(self.l1, self.l2, float(elbow), pj, out) == IK_OK:
                 return out
         else:
             rows_out = [[0.0, 0.0] for _ in range(rows)]
-            if _ik_jet_two_link(self.l1, self.l2, float(elbow), pj.tolist(), rows_out) == _IK_OK:
+            if ik_jet_two_link(self.l1, self.l2, float(elbow), pj.tolist(), rows_out) == IK_OK:
                 return np.array(rows_out)
         q1, q2 = self._ik(float(pj[0, 0]), float(pj[0, 1]), elbow)  # raises if unreachable
         raise ValueError(f"singular configuration at q = ({q1:.6g}, {q2:.6g})")
@@ -328,11 +330,11 @@ class TwoLinkArm(ArmModel):
 
 
 _F64 = np.dtype(np.float64)
-_IK_OK, _IK_UNREACHABLE, _IK_SINGULAR = 0, 1, 2
+IK_OK, IK_UNREACHABLE, IK_SINGULAR = 0, 1, 2
 
 
 @njit
-def _ik_jet_two_link(l1: float, l2: float, elbow: float, pj: Array, out: Array) -> int:
+def ik_jet_two_link(l1: float, l2: float, elbow: float, pj: Array, out: Array) -> int:
     """Joint jet of the tip jet ``pj`` (r + 1 ≤ 5 rows) into ``out``; a status code.
 
     With φ₁ = q₁, φ₂ = q₁ + q₂, e_i = (cos φ_i, sin φ_i) and e_i⊥ its rotation by +π/2,
@@ -349,7 +351,7 @@ def _ik_jet_two_link(l1: float, l2: float, elbow: float, pj: Array, out: Array) 
     x, y = pj[0][0], pj[0][1]
     c2 = (x * x + y * y - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)
     if not -1.0 <= c2 <= 1.0:  # also refuses NaN
-        return _IK_UNREACHABLE
+        return IK_UNREACHABLE
     q2 = math.copysign(math.acos(c2), elbow if elbow != 0.0 else 1.0)
     q1 = math.atan2(y, x) - math.atan2(l2 * math.sin(q2), l1 + l2 * math.cos(q2))
     c1, s1 = math.cos(q1), math.sin(q1)
@@ -357,24 +359,24 @@ def _ik_jet_two_link(l1: float, l2: float, elbow: float, pj: Array, out: Array) 
     # B = [[-l1 s1, -l2 s2], [l1 c1, l2 c2]] maps (φ̇₁, φ̇₂) to ṗ; J_tip = B [[1, 0], [1, 1]]
     det = l1 * l2 * (s2 * c1 - s1 * c2)
     if abs(det) < 1e-9:
-        return _IK_SINGULAR
+        return IK_SINGULAR
     b11, b12, b21, b22 = l2 * c2 / det, l2 * s2 / det, -l1 * c1 / det, -l1 * s1 / det
     out[0][0], out[0][1] = q1, q2
     if rows == 1:
-        return _IK_OK
+        return IK_OK
     # order 1
     x, y = pj[1][0], pj[1][1]
     f1, f2 = b11 * x + b12 * y, b21 * x + b22 * y
     out[1][0], out[1][1] = f1, f2 - f1
     if rows == 2:
-        return _IK_OK
+        return IK_OK
     # order 2: rest = −Σ l φ̇² e
     A1, A2 = l1 * f1 * f1, l2 * f2 * f2
     x, y = pj[2][0] + (A1 * c1 + A2 * c2), pj[2][1] + (A1 * s1 + A2 * s2)
     g1, g2 = b11 * x + b12 * y, b21 * x + b22 * y
     out[2][0], out[2][1] = g1, g2 - g1
     if rows == 3:
-        return _IK_OK
+        return IK_OK
     # order 3: rest = Σ l(−φ̇³ e⊥ − 3φ̇φ̈ e), e⊥ = (−sin, cos)
     P1, P2 = -l1 * f1 * f1 * f1, -l2 * f2 * f2 * f2
     Q1, Q2 = -3.0 * l1 * f1 * g1, -3.0 * l2 * f2 * g2
@@ -383,7 +385,7 @@ def _ik_jet_two_link(l1: float, l2: float, elbow: float, pj: Array, out: Array) 
     h1, h2 = b11 * x + b12 * y, b21 * x + b22 * y
     out[3][0], out[3][1] = h1, h2 - h1
     if rows == 4:
-        return _IK_OK
+        return IK_OK
     # order 4: rest = Σ l(−6φ̇²φ̈ e⊥ − (4φ̇φ⃛ + 3φ̈² − φ̇⁴) e)
     P1, P2 = -6.0 * l1 * f1 * f1 * g1, -6.0 * l2 * f2 * f2 * g2
     Q1 = -l1 * (4.0 * f1 * h1 + 3.0 * g1 * g1 - f1 * f1 * f1 * f1)
@@ -392,7 +394,7 @@ def _ik_jet_two_link(l1: float, l2: float, elbow: float, pj: Array, out: Array) 
     y = pj[4][1] - ((P1 * c1 + Q1 * s1) + (P2 * c2 + Q2 * s2))
     k1, k2 = b11 * x + b12 * y, b21 * x + b22 * y
     out[4][0], out[4][1] = k1, k2 - k1
-    return _IK_OK
+    return IK_OK
 
 
 @njit
@@ -407,7 +409,7 @@ def _tips_two_link(l1: float, l2: float, q: Array, out: Array) -> None:
 def _warm_up() -> None:
     """Compile (or load) this module's kernels (:func:`flexjoint_common.jit.warm_up`)."""
     pj = np.array([[1.0, 0.5], [0.1, 0.2], [0.0, 0.1], [0.3, 0.0], [0.0, 0.0]])
-    _ik_jet_two_link(1.0, 1.0, 1.0, pj, np.empty((5, 2)))
+    ik_jet_two_link(1.0, 1.0, 1.0, pj, np.empty((5, 2)))
 
 
 def _exp_i_taylor(phi: Array) -> Array:

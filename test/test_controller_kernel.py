@@ -106,7 +106,7 @@ def assert_same(fast, generic, sample: Sample, ref: Reference) -> Command:
 
 # -- compiled versus interpreted -------------------------------------------------------------------
 #: the kernel module's @njit functions
-NJIT = ("_delassus", "_solve", "_terms", "_flexible_kernel", "_rigid_kernel")
+NJIT = ("_delassus", "_solve", "_terms", "flexible_kernel", "rigid_kernel")
 _twins: dict[int, tuple[FlexibleController, TwoLinkControlKernel]] = {}
 
 
@@ -352,14 +352,12 @@ def test_kernel_not_used_for_other_models_or_overridden_hooks(setup):
 def test_rebound_gains_take_the_generic_path(setup):
     """The kernel holds the gains it was built with; new gains on the controller are honoured."""
     cfg, model, constraints, _ = setup
-    from flexjoint_control.law.ur_terms import Gains
-
     rng = np.random.default_rng(SEED + 3)
     sample = random_sample(rng, model, constraints, "free")
     ref = Reference(0.0, random_jet(rng, sample.q), Law.FREE)
     for cls in CONTROLLERS:
         fast, generic = pair(cls, model, constraints, cfg.control)
-        fast.gains = generic.gains = Gains(3.0, 0.5, 1.0)
+        fast.gains = generic.gains = replace(cfg.control, gamma_1=3.0, gamma_2=0.5, K_f=1.0)
         a, b = fast.compute(sample, ref), generic.compute(sample, ref)
         assert np.array_equal(a.U, b.U) and a.V == b.V
 
@@ -415,7 +413,7 @@ def test_compiled_kernels_are_numba_and_warm_up_covers_the_run_time_types(setup)
     for name in NJIT:
         fn = getattr(kernel_two_link, name)
         assert fn is not fn.py_func, name
-    tops = ("_flexible_kernel", "_rigid_kernel")  # the inner ones compile into these
+    tops = ("flexible_kernel", "rigid_kernel")  # the inner ones compile into these
     before = {name: getattr(kernel_two_link, name).signatures for name in tops}
     assert all(before.values()), before
     rng = np.random.default_rng(SEED + 5)

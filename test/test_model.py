@@ -224,11 +224,11 @@ def _random_tip_jets(n: int, seed: int) -> list[np.ndarray]:
 @pytest.mark.skipif(not jit.ENABLED, reason="numba not enabled (FLEXJOINT_JIT=0 or missing)")
 def test_ik_jet_compiled_equals_interpreted(arm: TwoLinkArm) -> None:
     """The closed-form IK jet gives the same bits compiled and interpreted (one source)."""
-    interpreted = model._ik_jet_two_link.py_func
+    interpreted = model.ik_jet_two_link.py_func
     for pj in _random_tip_jets(2000, RNG_SEED):
         out = np.empty(pj.shape)
         rows = [[0.0, 0.0] for _ in range(len(pj))]
-        status = model._ik_jet_two_link(arm.l1, arm.l2, -1.0, pj, out)
+        status = model.ik_jet_two_link(arm.l1, arm.l2, -1.0, pj, out)
         assert interpreted(arm.l1, arm.l2, -1.0, pj.tolist(), rows) == status
         if status == 0:
             assert np.array_equal(out, np.array(rows)), pj

@@ -2,46 +2,54 @@
 
 :func:`run_samples` is the body of :func:`.runner.simulate` for the samples on which the phase
 machine changes nothing: the reference of the current segment (:func:`.segments.segment_jets`,
-the IK jet, the force targets :func:`.supervisor.lambda_targets`), the control law
-(:mod:`.kernel_two_link`), the arm's saturation, the Moreau–Jean step and the contract outputs
-(:mod:`flexjoint_sim.step_two_link`), written into the run's arrays. These are the functions the
+the IK jet, the force targets :func:`.phase_machine.lambda_targets`), the control law
+(:mod:`.law_two_link`), the arm's saturation, the Moreau–Jean step and the contract outputs
+(:mod:`flexjoint_sim.step_interface`), written into the run's arrays. These are the functions the
 interpreted loop calls, so both give the same values bit for bit. It returns to Python at the
 first sample that needs it (:data:`REASONS`): a guard of the phase machine may fire (a designer's
 instant reached, an impact on a new constraint, the contact settled), a kernel does not cover the
 case (a generic solver, an error to raise with its message), the command is not finite, or the
 run is complete. Python then takes that sample through the phase machine and the objects of the
 interpreted loop (:class:`.runner.Loop`) and comes back.
+
+Its arguments are named tuples (numba types each field): :class:`PlantArgs`,
+:class:`ControllerArgs`, :class:`ReferenceArgs` (with the phase machine's
+:class:`~.phase_machine.LambdaArgs` and :class:`~.segments.Segment`), the machine's
+:class:`~.phase_machine.Guards` and the run's arrays :class:`RunRows`.
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
 from flexjoint_common.jit import njit
-from flexjoint_common.model import _IK_OK, _ik_jet_two_link
+from flexjoint_common.model import IK_OK, ik_jet_two_link
 from flexjoint_control.law.law_two_link import (
-    _CONSTRAINED,
-    _FREE,
-    _TRANSITION,
-    _flexible_kernel,
-    _rigid_kernel,
+    CODE_CONSTRAINED,
+    CODE_TRANSITION,
+    LAW_CODES,
+    flexible_kernel,
+    rigid_kernel,
 )
-from flexjoint_control.law.signals import Law
 from flexjoint_control.task.geometry import circle_jet
-from flexjoint_control.task.phase_machine import impact_detected, lambda_targets, settled
-from flexjoint_control.task.segments import segment_jets
-from flexjoint_sim.step_two_link import (
-    _IMP_NONE,
-    _IMP_ROWS,
-    _UNSUPPORTED,
-    _outputs,
-    _step,
+from flexjoint_control.task.phase_machine import (
+    Guards,
+    LambdaArgs,
+    impact_detected,
+    lambda_targets,
+    settled,
 )
+from flexjoint_control.task.segments import Segment, segment_jets
+from flexjoint_sim.step_interface import IMPULSE_NONE, IMPULSE_ROWS, UNSUPPORTED, outputs, step
 
-__all__ = ["DONE", "GUARD", "NON_FINITE", "PYTHON", "REASONS", "run_samples"]
+__all__ = [
+    "DONE", "GUARD", "LAW_CODES", "NON_FINITE", "PYTHON", "REASONS", "ControllerArgs",
+    "PlantArgs", "ReferenceArgs", "RunRows", "run_samples",
+]  # fmt: skip
 
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -49,36 +57,81 @@ IntArray = NDArray[np.int64]
 #: Why :func:`run_samples` returned at sample k.
 DONE, GUARD, PYTHON, NON_FINITE = range(4)
 REASONS = ("done", "guard", "python", "non_finite")
-LAW_CODES = {Law.FREE: _FREE, Law.CONSTRAINED: _CONSTRAINED, Law.TRANSITION: _TRANSITION}
 JET_ROWS = 5  # (q, q̇, q̈, q⁽³⁾, q⁽⁴⁾): JET_ORDER + 1 of .task
+
+
+class PlantArgs(NamedTuple):
+    """The plant (:mod:`flexjoint_sim.step_interface`) and its memory."""
+
+    consts: Array  # TwoLinkKernel.compiled_arguments
+    planes: Array
+    held: int  # the contact memory's bits (Plant.contact_bits)
+    limit: Array  # the arm's torque limits
+
+
+class ControllerArgs(NamedTuple):
+    """The controller (:mod:`flexjoint_control.law.law_two_link`) and the law of the phase."""
+
+    consts: Array  # TwoLinkControlKernel.compiled_arguments
+    planes: Array
+    rigid: bool  # the rigid baseline (else the flexible law (4))
+    law: int  # LAW_CODES of the phase's Law
+    force_set: IntArray  # the regulated constraints (constrained law, ≤ 2), else empty
+
+
+class ReferenceArgs(NamedTuple):
+    """The reference of the phase: the segment, the IK, the force targets."""
+
+    circle: Array  # TaskPlan.circle_data
+    poly: Array  # Polygon.data
+    segment: Segment
+    l1: float
+    l2: float
+    elbow: float
+    forces: LambdaArgs
+
+
+class RunRows(NamedTuple):
+    """The run's arrays (:func:`.runner.simulate`): row k is sample k."""
+
+    t: Array
+    q: Array
+    dq: Array
+    theta: Array
+    dtheta: Array
+    U: Array  # applied over the step that ends at sample k
+    U_cmd: Array
+    V: Array
+    gap: Array
+    dgap: Array
+    lambda_: Array
+    lambda_d: Array
+    p_d: Array
+    p_nc: Array
+    phase: NDArray[np.int8]
+    stamp: NDArray[np.int64]
+    tau: Array
+    wrench: Array
 
 
 @njit
 def run_samples(
-    k0: int, n: int, h_ns: int, inv_h: float,
-    # the plant (flexjoint_sim.step_two_link: its constants and planes) and its memory
-    plant_c: Array, plant_planes: Array, held: int, limit: Array,
-    # the controller (.kernel_two_link) and its law
-    ctrl_c: Array, ctrl_planes: Array, rigid: bool, law: int, force_set: IntArray,
-    # the reference: segment, IK, force targets
-    circle: Array, poly: Array, seg_i: IntArray, seg_f: Array, blend: Array,
-    l1: float, l2: float, elbow: float,
-    lam_mode: int, active: IntArray, nu_p: Array, lam_t0: float, lam_t1: float, lam0: Array,
-    removed: IntArray, C_2: float,
-    # the phase machine's guards on these samples
-    t_guard: float, new: IntArray, settle: IntArray, impact_force: float, impact_gap: float,
-    settle_gap: float, settle_velocity: float, phase_code: int,
-    # the run's arrays: row k is sample k (rows k0 and below are complete)
-    t_a: Array, q_a: Array, dq_a: Array, th_a: Array, dth_a: Array, U_a: Array, Uc_a: Array,
-    V_a: Array, gap_a: Array, dgap_a: Array, lam_a: Array, lamd_a: Array, pd_a: Array,
-    pnc_a: Array, phase_a: NDArray[np.int8], stamp_a: NDArray[np.int64], tau_a: Array,
-    wrench_a: Array,
+    k0: int, n: int, h_ns: int, inv_h: float, plant: PlantArgs, ctrl: ControllerArgs,
+    ref: ReferenceArgs, guards: Guards, phase_code: int, rows: RunRows,
 ) -> tuple[int, int, int, int]:  # fmt: skip
     """Samples k0, k0 + 1, … up to n; returns (k, reason, contact memory, saturated commands).
 
-    At return row k holds sample k's states; its command is recorded only if reason is DONE or
-    NON_FINITE (for GUARD and PYTHON, Python computes it).
+    Rows k0 and below of ``rows`` are complete. At return row k holds sample k's states; its
+    command is recorded only if reason is DONE or NON_FINITE (for GUARD and PYTHON, Python
+    computes it). ``phase_code``: the phase's index in the run's phase column.
     """
+    plant_c, plant_planes, held, limit = plant
+    ctrl_c, ctrl_planes, rigid, law, force_set = ctrl
+    circle, poly, segment, l1, l2, elbow, forces = ref
+    lam_mode, active, nu_p, lam_t0, lam_t1, lam0, removed, C_2 = forces
+    t_guard, new, settle, impact_force, impact_gap, settle_gap, settle_velocity = guards
+    (t_a, q_a, dq_a, th_a, dth_a, U_a, Uc_a, V_a, gap_a, dgap_a, lam_a, lamd_a, pd_a, pnc_a,
+     phase_a, stamp_a, tau_a, wrench_a) = rows  # fmt: skip
     m = lam_a.shape[1]
     p_jet = np.empty((JET_ROWS, 2))
     p_star = np.empty((JET_ROWS, 2))
@@ -103,12 +156,12 @@ def run_samples(
                                        settle_velocity, impact_force):  # fmt: skip
             return k, GUARD, held, saturated
         # -- the reference (PhaseMachine.reference) ---------------------------------------------
-        code = segment_jets(circle, poly, seg_i, seg_f, blend, t, p_jet, p_star)
-        if code < 0 or _ik_jet_two_link(l1, l2, elbow, p_jet, q_d) != _IK_OK:
+        code = segment_jets(circle, poly, segment, t, p_jet, p_star)
+        if code < 0 or ik_jet_two_link(l1, l2, elbow, p_jet, q_d) != IK_OK:
             return k, PYTHON, held, saturated
         qs = q_d
         if code == 1:
-            if _ik_jet_two_link(l1, l2, elbow, p_star, q_star) != _IK_OK:
+            if ik_jet_two_link(l1, l2, elbow, p_star, q_star) != IK_OK:
                 return k, PYTHON, held, saturated
             qs = q_star
         circle_jet(circle, t, nominal)
@@ -118,7 +171,7 @@ def run_samples(
         ia = ib = 0
         la = lb = lta = ltb = dlta = dltb = ddlta = ddltb = 0.0
         nf = 0
-        if law == _CONSTRAINED and n_force:
+        if law == CODE_CONSTRAINED and n_force:
             if n_force > 2:
                 return k, PYTHON, held, saturated
             nf = n_force
@@ -130,16 +183,16 @@ def run_samples(
         for i in range(out.shape[0]):
             out[i] = 0.0  # as TwoLinkControlKernel._run's fresh zeros: λ_d stays 0 off a force set
         qd_flat = q_d.ravel()
-        qs_flat = qs.ravel() if law == _TRANSITION else qd_flat
+        qs_flat = qs.ravel() if law == CODE_TRANSITION else qd_flat
         th1, th2, w1, w2 = th_a[k, 0], th_a[k, 1], dth_a[k, 0], dth_a[k, 1]
         if rigid:
-            ok, V = _rigid_kernel(
+            ok, V = rigid_kernel(
                 ctrl_c, ctrl_planes, th1, th2, w1, w2, 0.0, 0.0, th1, th2, w1, w2, qd_flat,
                 qs_flat, law, nf, ia, ib, la, lb, lta, ltb, nf > 0, dlta, dltb, ddlta, ddltb,
                 out,
             )  # fmt: skip
         else:
-            ok, V = _flexible_kernel(
+            ok, V = flexible_kernel(
                 ctrl_c, ctrl_planes, q_a[k, 0], q_a[k, 1], dq_a[k, 0], dq_a[k, 1], tau_a[k, 0],
                 tau_a[k, 1], th1, th2, w1, w2, qd_flat, qs_flat, law, nf, ia, ib, la, lb, lta,
                 ltb, nf > 0, dlta, dltb, ddlta, ddltb, out,
@@ -165,11 +218,11 @@ def run_samples(
         if s1 != u1 or s2 != u2:
             saturated += 1
         (nq1, nq2, nv1, nv2, nt1, nt2, nw1, nw2, kind, ia, za, ib, zb, _mask, contact, status,
-         _method, _residual, _size) = _step(
+         _method, _residual, _size) = step(
             q_a[k, 0], q_a[k, 1], dq_a[k, 0], dq_a[k, 1], th1, th2, w1, w2, s1, s2, False, held,
             plant_c, plant_planes,
         )  # fmt: skip
-        if status == _UNSUPPORTED or not math.isfinite(nq1 + nq2 + nv1 + nv2 + nt1 + nt2 + nw1
+        if status == UNSUPPORTED or not math.isfinite(nq1 + nq2 + nv1 + nv2 + nt1 + nt2 + nw1
                                                       + nw2):  # fmt: skip
             return k, PYTHON, held, saturated
         j = k + 1
@@ -181,12 +234,12 @@ def run_samples(
         U_a[j, 0], U_a[j, 1] = s1, s2
         for i in range(m):
             lam_out[i] = 0.0
-        if kind == _IMP_ROWS:
+        if kind == IMPULSE_ROWS:
             lam_out[ia] = za * inv_h
             if ib >= 0:
                 lam_out[ib] = zb * inv_h
-        tau1, tau2, fx, fy, gd = _outputs(nq1, nq2, nv1, nv2, nt1, nt2,
-                                          no_lambda if kind == _IMP_NONE else lam_out, plant_c,
+        tau1, tau2, fx, fy, gd = outputs(nq1, nq2, nv1, nv2, nt1, nt2,
+                                          no_lambda if kind == IMPULSE_NONE else lam_out, plant_c,
                                           plant_planes)  # fmt: skip
         tau_a[j, 0], tau_a[j, 1] = tau1, tau2
         wrench_a[j, 0], wrench_a[j, 1] = fx, fy

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from flexjoint_common import jit
+from flexjoint_common import contract, jit
 from flexjoint_common.constraints import HalfPlaneSet
 from flexjoint_common.model import build_model
 from flexjoint_common.sample import Sample
@@ -28,7 +28,7 @@ from flexjoint_common.schema import read_param_file
 from flexjoint_control.config import ControlConfig, control_config
 from flexjoint_control.headless import compiled_loop
 from flexjoint_control.law.controllers import LAWS, FlexibleController, RigidController
-from flexjoint_control.law.signals import Phase
+from flexjoint_control.law.signals import PHASE_INDEX
 from flexjoint_control.task.phase_machine import CycleRecord, DetachRecord, PhaseMachine, PhaseState
 from flexjoint_control.task.plan import TaskPlan
 from flexjoint_sim.config import SimConfig, sim_config
@@ -48,7 +48,7 @@ __all__ = [
 ]
 
 Array = NDArray[np.float64]
-PHASES = [p.value for p in Phase]
+PHASES = contract.PHASES  # the names of the phase column's indices
 
 
 @dataclass(frozen=True, slots=True)
@@ -210,19 +210,25 @@ class Loop:
 
     def phase_arguments(self) -> tuple | None:
         """The arguments of :func:`.compiled_loop.run_samples` for the samples from the current
-        one on (but the run's arrays); None if the next sample needs the interpreted machine."""
+        one on: (plant, controller, reference, guards, phase code), the named tuples of
+        :mod:`.compiled_loop`; None if the next sample needs the interpreted machine."""
         num = self.machine.numeric(self.sample.t)
         if num is None or num.force_set.shape[0] > 2:
             return None
         plan = self.plan
-        return (
+        plant = compiled_loop.PlantArgs(
             *self.plant.kernel.compiled_arguments, self.plant.contact_bits(self.state.contact),
             self.limit,
-            *self.controller.kernel.compiled_arguments,
-            type(self.controller) is RigidController, compiled_loop.LAW_CODES[num.law],
-            num.force_set, plan.circle_data, plan.polygon.data, *num.segment, plan.model.l1,
-            plan.model.l2, float(plan.elbow), *num.lambda_args, *num.guards, num.phase_index,
         )  # fmt: skip
+        ctrl = compiled_loop.ControllerArgs(
+            *self.controller.kernel.compiled_arguments, type(self.controller) is RigidController,
+            compiled_loop.LAW_CODES[num.law], num.force_set,
+        )  # fmt: skip
+        ref = compiled_loop.ReferenceArgs(
+            plan.circle_data, plan.polygon.data, num.segment, plan.model.l1, plan.model.l2,
+            float(plan.elbow), num.lambda_args,
+        )  # fmt: skip
+        return plant, ctrl, ref, num.guards, num.phase_index
 
     def resync(self, k: int, rows: dict[str, Any], held: int) -> None:
         """State and sample k from row k of the run's arrays (after compiled samples)."""
@@ -304,9 +310,9 @@ def simulate(
     U_a, Uc_a, gap_a, dgap_a = rec["U"], rec["U_cmd"], rec["gap"], rec["dgap"]
     lam_a, lamd_a, pd_a, pnc_a = rec["lambda_"], rec["lambda_d"], rec["p_d"], rec["p_nc"]
     machine = loop.machine
-    phase_index = {p: i for i, p in enumerate(PHASES)}
     rows = {**rec, "t": t_arr, "V": V, "phase": phase, "stamp": stamp_a, "tau": tau_a,
             "wrench": wrench_a}  # fmt: skip
+    run_rows = compiled_loop.RunRows(**{f: rows[f] for f in compiled_loop.RunRows._fields})
     fast = loop.compiled_supported() if compiled is None else compiled
     if fast and not loop.compiled_supported():
         raise ValueError("simulate(compiled=True): numba is not enabled or no kernel covers "
@@ -321,9 +327,8 @@ def simulate(
         stamp_a[k], tau_a[k], wrench_a[k] = s.stamp_ns, s.tau_spring, s.wrench
         if fast and k > 0 and (args := loop.phase_arguments()) is not None:
             k_stop, reason, held, sat = compiled_loop.run_samples(
-                k, n, h_ns, loop.plant.inv_h, *args, t_arr, q_a, dq_a, th_a, dth_a, U_a, Uc_a,
-                V, gap_a, dgap_a, lam_a, lamd_a, pd_a, pnc_a, phase, stamp_a, tau_a, wrench_a,
-            )  # fmt: skip
+                k, n, h_ns, loop.plant.inv_h, *args, run_rows
+            )
             loop.saturated += sat
             done = reason in (compiled_loop.DONE, compiled_loop.NON_FINITE)
             if sink is not None:
@@ -344,7 +349,7 @@ def simulate(
         ref, cmd = loop.command(s)
         Uc_a[k], lamd_a[k], pd_a[k], pnc_a[k] = cmd.U, cmd.lambda_d, ref.p_d, ref.p_nc
         V[k] = cmd.V
-        phase[k] = phase_index[machine.phase.value]
+        phase[k] = PHASE_INDEX[machine.phase]
         changed = len(machine.transitions) != n_trans
         if sink is not None:
             sink.saturated = loop.saturated  # the arm's commands_saturated, for diagnostics

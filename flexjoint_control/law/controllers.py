@@ -25,7 +25,7 @@ from flexjoint_common.sample import Sample
 from flexjoint_control.config import ControlParams
 from flexjoint_control.law.law_two_link import TwoLinkControlKernel
 from flexjoint_control.law.signals import Command, Reference
-from flexjoint_control.law.ur_terms import Gains, RigidTerms, rigid_terms
+from flexjoint_control.law.ur_terms import RigidTerms, rigid_terms
 
 __all__ = ["LAWS", "FlexibleController", "RigidController", "lyapunov"]
 
@@ -34,7 +34,7 @@ Array = NDArray[np.float64]
 
 def lyapunov(
     model: ArmModel,
-    gains: Gains,
+    gains: ControlParams,
     M: Array,
     s1: Array,
     s2: Array,
@@ -70,7 +70,7 @@ class FlexibleController:
     ) -> None:
         self.model = model
         self.constraints = constraints
-        self.gains = Gains(params.gamma_1, params.gamma_2, params.K_f)
+        self.gains = params  # γ₁, γ₂, K_f of (5): the control section itself
         cls = type(self)  # the kernel inlines these hooks: a subclass overriding them gets none
         supported = TwoLinkControlKernel.supports(model, constraints) and (
             cls.backstepping is FlexibleController.backstepping

@@ -18,7 +18,7 @@ controller takes the generic path, which computes the same thing or raises the s
 ``test/test_controller_kernel.py`` checks the kernel against the generic path.
 
 One source, compiled or interpreted. The arithmetic is in module-level functions
-(:func:`_flexible_kernel`, :func:`_rigid_kernel`, their shared :func:`_terms`, :func:`_delassus`
+(:func:`flexible_kernel`, :func:`rigid_kernel`, their shared :func:`_terms`, :func:`_delassus`
 and :func:`_solve`) on floats, ints, bools, tuples and 1-D float sequences only, decorated with
 :func:`flexjoint_common.jit.njit`: numba compiles them when it is installed and
 ``FLEXJOINT_JIT`` is not ``0``, else they run as they are in CPython. The methods
@@ -53,13 +53,18 @@ from flexjoint_common.constraints import HalfPlaneSet
 from flexjoint_common.jit import ENABLED, njit
 from flexjoint_common.model import ArmModel, TwoLinkArm
 from flexjoint_common.sample import Sample
+from flexjoint_control.config import ControlParams
 from flexjoint_control.law.signals import Command, Law, Reference
-from flexjoint_control.law.ur_terms import Gains
 
-__all__ = ["TwoLinkControlKernel"]
+__all__ = [
+    "CODE_CONSTRAINED", "CODE_FREE", "CODE_TRANSITION", "LAW_CODES", "TwoLinkControlKernel",
+    "flexible_kernel", "rigid_kernel",
+]  # fmt: skip
 
 # law codes of the kernels (Law members are Python objects)
-_FREE, _CONSTRAINED, _TRANSITION = 0, 1, 2
+CODE_FREE, CODE_CONSTRAINED, CODE_TRANSITION = 0, 1, 2
+LAW_CODES = {Law.FREE: CODE_FREE, Law.CONSTRAINED: CODE_CONSTRAINED,
+             Law.TRANSITION: CODE_TRANSITION}  # fmt: skip
 _LAW_CONSTRAINED = Law.CONSTRAINED
 _LAW_TRANSITION = Law.TRANSITION
 #: the kernels' output buffer: U, U_r, θ_d (2 each), then λ_d (m)
@@ -318,7 +323,7 @@ def _terms(
     d3qr1, d3qr2 = d31 - g2 * (a1 - d21), d32 - g2 * (a2 - d22)
     d4qr1, d4qr2 = d41 - g2 * (j1 - d31), d42 - g2 * (j2 - d32)
     s11, s12_ = v1 - dqr1, v2 - dqr2
-    if law == _TRANSITION:  # s̄₁ = q̄̇ + γ₂ q̄, q̄ = q − q_d* (the caller passes q_d if none)
+    if law == CODE_TRANSITION:  # s̄₁ = q̄̇ + γ₂ q̄, q̄ = q − q_d* (the caller passes q_d if none)
         (p01, p02, p11, p12, p21, p22, p31, p32, _, _) = qs
         sg1, sg2 = (v1 - p11) + g2 * (q1 - p01), (v2 - p12) + g2 * (q2 - p02)
         dsg1, dsg2 = (a1 - p21) + g2 * (v1 - p11), (a2 - p22) + g2 * (v2 - p12)
@@ -429,7 +434,7 @@ def _terms(
 
 
 @njit
-def _flexible_kernel(
+def flexible_kernel(
     c: Any, planes: Any,
     q1: float, q2: float, v1: float, v2: float, tau1: float, tau2: float,
     th1: float, th2: float, w1: float, w2: float,
@@ -486,7 +491,7 @@ def _flexible_kernel(
 
 
 @njit
-def _rigid_kernel(
+def rigid_kernel(
     c: Any, planes: Any,
     q1: float, q2: float, v1: float, v2: float, tau1: float, tau2: float,
     th1: float, th2: float, w1: float, w2: float,
@@ -496,7 +501,7 @@ def _rigid_kernel(
 ) -> tuple[bool, float]:  # fmt: skip
     """:meth:`RigidController.compute`: U = U_r on the motor side (q := θ, M + J), ``(ok, V)``.
 
-    The arguments of :func:`_flexible_kernel`; the caller passes θ, θ̇, 0 as q, q̇, τ."""
+    The arguments of :func:`flexible_kernel`; the caller passes θ, θ̇, 0 as q, q̇, τ."""
     (_, _, _, _, _, _, _, _, _, _, _, ki11, ki12, ki21, ki22,
      j11, j12, _, j22, _, _, _, _, g1, g2, _) = c  # fmt: skip
     (ok, U1, U2, _, _, _, _, qt1, qt2, s11, s12, M11, M12, M22, _, _, _, _) = _terms(
@@ -543,7 +548,7 @@ class TwoLinkControlKernel:
             and model.J[0, 1] == model.J[1, 0]  # M + J stays symmetric (the rigid baseline)
         )
 
-    def __init__(self, model: TwoLinkArm, constraints: HalfPlaneSet, gains: Gains) -> None:
+    def __init__(self, model: TwoLinkArm, constraints: HalfPlaneSet, gains: ControlParams) -> None:
         if not self.supports(model, constraints):
             raise ValueError(
                 "TwoLinkControlKernel needs a TwoLinkArm (symmetric J) and a HalfPlaneSet"
@@ -553,7 +558,7 @@ class TwoLinkControlKernel:
         self._setup(arm, model.K, model.K_inv, model.J, gains, constraints.normals)
 
     def _setup(
-        self, arm: tuple[float, ...], K: Any, K_inv: Any, J: Any, gains: Gains, normals: Any
+        self, arm: tuple[float, ...], K: Any, K_inv: Any, J: Any, gains: ControlParams, normals: Any
     ) -> None:
         """The constants as the kernels take them (float64 arrays; lists when interpreted)."""
         self.gains = gains
@@ -576,7 +581,7 @@ class TwoLinkControlKernel:
         # compiled: float64 arrays; interpreted: lists of floats (numpy scalars are slow)
         self._c = consts if ENABLED else consts.tolist()
         self._planes = planes if ENABLED else planes.tolist()
-        #: (constants, plane normals) as ``_flexible_kernel`` / ``_rigid_kernel`` take them
+        #: (constants, plane normals) as ``flexible_kernel`` / ``rigid_kernel`` take them
         #: (flexjoint_control.headless.compiled_loop)
         self.compiled_arguments = (self._c, self._planes)
         self._n_out = _N_OUT + self.m
@@ -586,11 +591,11 @@ class TwoLinkControlKernel:
     # -- the two controllers ---------------------------------------------------------------------
     def flexible(self, sample: Sample, ref: Reference) -> Any:
         """:meth:`FlexibleController.compute`: U of (4), V of (6); ``None`` if not covered."""
-        return self._run(_flexible_kernel, False, sample, ref)
+        return self._run(flexible_kernel, False, sample, ref)
 
     def rigid(self, sample: Sample, ref: Reference) -> Any:
         """:meth:`RigidController.compute`: U = U_r on the motor side (q := θ, M + J)."""
-        return self._run(_rigid_kernel, True, sample, ref)
+        return self._run(rigid_kernel, True, sample, ref)
 
     def _run(self, kernel: Any, rigid: bool, sample: Sample, ref: Reference) -> Any:
         """Sample and Reference unpacked for ``kernel`` (:func:`_terms`), its call, the
@@ -613,7 +618,7 @@ class TwoLinkControlKernel:
             la = lb = lta = ltb = dlta = dltb = ddlta = ddltb = 0.0
             rates = False
             if law is _LAW_CONSTRAINED:
-                code = _CONSTRAINED
+                code = CODE_CONSTRAINED
                 S = ref.force_set
                 n = len(S)
                 if n:
@@ -649,13 +654,13 @@ class TwoLinkControlKernel:
                         if rates:
                             dltb, ddltb = dlt[ib], ddlt[ib]
             elif law is _LAW_TRANSITION:
-                code = _TRANSITION
+                code = CODE_TRANSITION
                 if ref.q_star is not None:
                     qs = ref.q_star.ravel()
                     if not ENABLED:
                         qs = qs.tolist()
             else:
-                code = _FREE
+                code = CODE_FREE
             out = _zeros(self._n_out)
             ok, V = kernel(
                 self._c, self._planes, q1, q2, v1, v2, tau1, tau2, th1, th2, w1, w2, qd, qs,
@@ -684,7 +689,8 @@ def _warm_up() -> None:
     arm = (0.25, 1.5, 0.6, 14.7, 2.45, 0.5, 0.5)
     K = np.diag((2000.0, 2000.0))
     kernel._setup(
-        arm, K, np.linalg.inv(K), np.diag((0.1, 0.1)), Gains(10.0, 1.0, 0.5),
+        arm, K, np.linalg.inv(K), np.diag((0.1, 0.1)),
+        ControlParams(gamma_1=10.0, gamma_2=1.0, K_f=0.5, nu_p=(10.0, 10.0)),
         np.array(((0.0, 1.0), (-1.0, 0.0))),
     )  # fmt: skip
     two = np.array((0.3, -0.4))

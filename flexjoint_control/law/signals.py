@@ -13,7 +13,9 @@ from enum import StrEnum
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["Command", "Law", "Phase", "Reference"]
+from flexjoint_common.contract import PHASES
+
+__all__ = ["PHASE_INDEX", "Command", "Law", "Phase", "Reference"]
 
 Array = NDArray[np.float64]
 
@@ -26,6 +28,10 @@ class Phase(StrEnum):
     IMPACT = "impact"  # I_k after t₀, until t_f
     CONSTRAINED = "constrained"  # Ω_{2k+1}
     DETACH = "detach"  # force ramp (18) and take-off (19)
+
+
+#: Index of each phase in :data:`flexjoint_common.contract.PHASES`: the runs' phase column.
+PHASE_INDEX = {p: PHASES.index(p.value) for p in Phase}
 
 
 class Law(StrEnum):

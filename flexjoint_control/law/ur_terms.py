@@ -48,20 +48,12 @@ from numpy.typing import NDArray
 from flexjoint_common.constraints import HalfPlaneSet
 from flexjoint_common.model import ArmModel
 from flexjoint_common.sample import Sample
+from flexjoint_control.config import ControlParams
 from flexjoint_control.law.signals import Law, Reference
 
-__all__ = ["Gains", "LinkMotion", "RigidTerms", "link_motion", "rigid_terms"]
+__all__ = ["LinkMotion", "RigidTerms", "link_motion", "rigid_terms"]
 
 Array = NDArray[np.float64]
-
-
-@dataclass(frozen=True, slots=True)
-class Gains:
-    """γ₁, γ₂, K_f of (5)."""
-
-    gamma_1: float
-    gamma_2: float
-    K_f: float
 
 
 @dataclass(frozen=True, slots=True)
@@ -175,7 +167,7 @@ def link_motion(
 def rigid_terms(
     model: ArmModel,
     constraints: HalfPlaneSet,
-    gains: Gains,
+    gains: ControlParams,
     sample: Sample,
     ref: Reference,
     *,

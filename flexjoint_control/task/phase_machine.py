@@ -50,15 +50,16 @@ from numpy.typing import NDArray
 from flexjoint_common.jit import njit
 from flexjoint_common.sample import Sample
 from flexjoint_control.config import ControlParams, TaskParams
-from flexjoint_control.law.signals import Law, Phase, Reference
+from flexjoint_control.law.signals import PHASE_INDEX, Law, Phase, Reference
 from flexjoint_control.task import segments
 from flexjoint_control.task.blends import Blend7, approach_blend, takeoff_blend
 from flexjoint_control.task.plan import JET_ORDER, Event, TaskPlan
 from flexjoint_control.task.segments import segment_jets
 
-__all__ = ["CycleRecord", "NumericPhase", "PhaseMachine", "PhaseState"]
+__all__ = ["CycleRecord", "Guards", "LambdaArgs", "NumericPhase", "PhaseMachine", "PhaseState"]
 
 Array = NDArray[np.float64]
+IntArray = NDArray[np.int64]
 
 
 @njit
@@ -235,29 +236,19 @@ class _Segment:
     new: tuple[int, ...] = ()  # gaps reached by the transition
     released: tuple[int, ...] = ()  # gap leaving on take-off
     remaining: tuple[int, ...] = ()
-    #: (seg_i, seg_f, blend data) of :func:`~.segments.segment_jets`, built on first use
-    records: tuple[NDArray[np.int64], Array, Array] | None = field(default=None, init=False)
+    #: the :class:`~.segments.Segment` of :func:`~.segments.segment_jets`, built on first use
+    records: segments.Segment | None = field(default=None, init=False)
 
-    def numeric(self, plan: TaskPlan) -> tuple[NDArray[np.int64], Array, Array]:
-        """This segment as the records of :func:`~.segments.segment_jets` (cached)."""
+    def numeric(self, plan: TaskPlan) -> segments.Segment:
+        """This segment as :func:`~.segments.segment_jets` takes it (cached)."""
         rec = self.records
         if rec is None:
-            seg_i = np.zeros(segments.SEG_I_SIZE, dtype=np.int64)
-            seg_f = np.zeros(segments.SEG_F_SIZE)
-            seg_i[segments.I_KIND] = segments.KINDS.index(self.kind)
-            seg_i[segments.I_BLEND] = self.blend is not None
-            seg_i[segments.I_NS] = len(self.S)
-            seg_i[segments.I_S:segments.I_S + len(self.S)] = self.S
-            seg_i[segments.I_NR] = len(self.released)
-            seg_i[segments.I_NREM] = len(self.remaining)
-            seg_i[segments.I_REM:segments.I_REM + len(self.remaining)] = self.remaining
-            seg_f[segments.F_BLEND_END] = self.blend_end
-            seg_f[segments.F_DEPTH] = self.depth
-            seg_f[segments.F_FRAME:segments.F_FRAME + 10] = plan.frame(self.S).data
             blend = self.blend.data if self.blend is not None else _NO_BLEND
-            for a in (seg_i, seg_f):
-                a.setflags(write=False)
-            rec = self.records = (seg_i, seg_f, blend)
+            rec = self.records = segments.Segment(
+                segments.KINDS.index(self.kind), self.blend is not None, _indices(self.S),
+                len(self.released), _indices(self.remaining), float(self.blend_end),
+                float(self.depth), plan.frame(self.S).data, blend,
+            )  # fmt: skip
         return rec
 
 
@@ -517,11 +508,9 @@ class PhaseMachine:
         (:func:`~.segments.segment_jets`)."""
         seg = self._seg
         plan = self.plan
-        seg_i, seg_f, blend = seg.numeric(plan)
         p_jet, p_star = np.empty((JET_ORDER + 1, 2)), np.empty((JET_ORDER + 1, 2))
-        code = segment_jets(
-            plan.circle_data, plan.polygon.data, seg_i, seg_f, blend, t, p_jet, p_star
-        )
+        code = segment_jets(plan.circle_data, plan.polygon.data, seg.numeric(plan), t, p_jet,
+                            p_star)  # fmt: skip
         if code < 0:  # parallel disjoint faces: the checked projection raises, naming them
             plan.polygon.project_on(plan.nominal(t), seg.remaining or seg.S)
         return p_jet, (p_star if code == 1 else None)
@@ -623,23 +612,47 @@ class PhaseMachine:
         det = self.task.detection
         return NumericPhase(
             law, _indices(self.active if law is Law.CONSTRAINED else ()), seg.numeric(plan),
-            (lam_mode, _indices(self.active), self.nu_p, lam_t0, lam_t1, lam0, removed,
-             self.C_2_or_nan),
-            (t_guard, new, settle, det.impact_force, det.impact_gap, det.settle_gap,
-             det.settle_velocity),
-            _PHASE_INDEX[phase],
+            LambdaArgs(lam_mode, _indices(self.active), self.nu_p, lam_t0, lam_t1, lam0, removed,
+                       self.C_2_or_nan),
+            Guards(t_guard, new, settle, det.impact_force, det.impact_gap, det.settle_gap,
+                   det.settle_velocity),
+            PHASE_INDEX[phase],
         )  # fmt: skip
 
 
+class LambdaArgs(NamedTuple):
+    """The arguments of :func:`lambda_targets` but t and its outputs."""
+
+    mode: int  # LAMBDA_STEADY, LAMBDA_BLEND or LAMBDA_RAMP
+    active: IntArray  # the active set
+    nu_p: Array  # ν_p of (12), per constraint
+    t0: float  # the blend's or the ramp's start
+    t1: float  # its end
+    lam0: Array  # λ measured at t_f (blend)
+    removed: IntArray  # the constraints released by the ramp (18)
+    C_2: float  # the force kept by the others during the ramp (NaN: ν_p)
+
+
+class Guards(NamedTuple):
+    """What :func:`~.compiled_loop.run_samples` checks at each sample: it returns to the
+    machine at the first sample where one may fire."""
+
+    t_guard: float  # a designer's instant (τ₀, t_ramp, t_d, a blend's end) or the bound on I_k
+    new: IntArray  # approach: the new constraints (:func:`impact_detected`)
+    settle: IntArray  # impact: the set to settle (:func:`settled`)
+    impact_force: float
+    impact_gap: float
+    settle_gap: float
+    settle_velocity: float
+
+
 class NumericPhase(NamedTuple):
-    """:meth:`PhaseMachine.numeric`: the arguments of :func:`~.compiled_loop.run_samples`."""
+    """:meth:`PhaseMachine.numeric`: the phase's part of :func:`~.compiled_loop.run_samples`."""
 
     law: Law
-    force_set: NDArray[np.int64]  # the regulated constraints (constrained law), else empty
-    segment: tuple[NDArray[np.int64], Array, Array]  # seg_i, seg_f, blend of segment_jets
-    lambda_args: tuple  # the arguments of lambda_targets but t and the outputs
-    guards: tuple  # t_guard, new, settle, impact_force, impact_gap, settle_gap, settle_velocity
-    phase_index: int  # index of the phase in Phase (the runs' phase column)
+    force_set: IntArray  # the regulated constraints (constrained law), else empty
+    segment: segments.Segment  # the desired motion (segment_jets)
+    lambda_args: LambdaArgs
+    guards: Guards
+    phase_index: int  # PHASE_INDEX of the phase (the runs' phase column)
 
-
-_PHASE_INDEX = {p: i for i, p in enumerate(Phase)}

@@ -17,6 +17,8 @@ set, the released gaps following the profile (19) until the blend's end).
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -25,7 +27,7 @@ from flexjoint_control.task.blends import blend_jet
 from flexjoint_control.task.geometry import circle_jet, project_on_faces
 from flexjoint_control.task.plan import frame_to_p, frame_to_X
 
-__all__ = ["KINDS", "segment_jets"]
+__all__ = ["KINDS", "Segment", "segment_jets"]
 
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -34,21 +36,28 @@ IntArray = NDArray[np.int64]
 KINDS = ("free", "face", "approach", "impact", "takeoff")
 FREE, FACE, APPROACH, IMPACT, TAKEOFF = range(5)
 
-#: Layout of a segment's integer record ``seg_i``.
-I_KIND, I_BLEND, I_NS, I_S, I_NR, I_NREM, I_REM = 0, 1, 2, 3, 5, 6, 7
-SEG_I_SIZE = 9
-#: Layout of its float record ``seg_f``: the blend's end, the approach depth, the frame of S.
-F_BLEND_END, F_DEPTH, F_FRAME = 0, 1, 2
-SEG_F_SIZE = 12
+
+
+class Segment(NamedTuple):
+    """A segment as :func:`segment_jets` takes it (numba passes it as a named tuple);
+    :class:`~.phase_machine.PhaseMachine` builds one per phase change."""
+
+    kind: int  # index in KINDS
+    blended: bool  # face: a blend from the state at t_f runs until ``blend_end``
+    S: IntArray  # the set reached (face, approach, impact), or released + remaining (takeoff)
+    n_released: int  # takeoff: how many leading constraints of the frame are released
+    remaining: IntArray  # takeoff: the set that stays
+    blend_end: float  # the end of the face or take-off blend
+    depth: float  # impact: the approach target's depth ν V^{1/2}(τ₀) of (7)
+    frame: Array  # :attr:`~.plan.FaceFrame.data` of S, (10,)
+    blend: Array  # :attr:`~.blends.Blend7.data` (empty without a blend)
 
 
 @njit
 def segment_jets(
     circle: Array,
     poly: Array,
-    seg_i: IntArray,
-    seg_f: Array,
-    blend: Array,
+    seg: Segment,
     t: float,
     p_out: Array,
     star_out: Array,
@@ -57,24 +66,23 @@ def segment_jets(
     ``star_out`` ((5, 2) each). Returns 1 if p_d* was written, 0 if not, −1 if a projection
     met parallel disjoint faces (the caller raises).
 
-    ``circle`` is :attr:`~.geometry.Circle.data`, ``poly`` :attr:`~.geometry.Polygon.data`,
-    ``blend`` :attr:`~.blends.Blend7.data` (empty without a blend), ``seg_i`` / ``seg_f`` the
-    records laid out above (:meth:`~.supervisor.PhaseMachine` builds them).
+    ``circle`` is :attr:`~.geometry.Circle.data`, ``poly`` :attr:`~.geometry.Polygon.data`.
     """
-    kind = seg_i[I_KIND]
+    kind = seg.kind
+    blend = seg.blend
     rows = p_out.shape[0]
     if kind == FREE:
         circle_jet(circle, t, p_out)
         return 0
     if kind == FACE:
-        if seg_i[I_BLEND] and t < seg_f[F_BLEND_END]:
+        if seg.blended and t < seg.blend_end:
             blend_jet(blend, t, p_out)
             return 0
         circle_jet(circle, t, star_out)  # scratch
-        if project_on_faces(poly, seg_i[I_S:I_S + seg_i[I_NS]], star_out, p_out):
+        if project_on_faces(poly, seg.S, star_out, p_out):
             return -1
         return 0
-    frame = seg_f[F_FRAME:F_FRAME + 10]
+    frame = seg.frame
     if kind == APPROACH:
         X = np.empty((rows, 2))
         blend_jet(blend, t, X)
@@ -84,11 +92,11 @@ def segment_jets(
         X = np.empty((rows, 2))
         blend_jet(blend, t, X)
         X_star = X.copy()
-        for j in range(seg_i[I_NS]):
+        for j in range(seg.S.shape[0]):
             for k in range(rows):
                 X[k, j] = 0.0  # q_d on the boundary after t₀ (Section 3.3)
                 X_star[k, j] = 0.0
-            X_star[0, j] = -seg_f[F_DEPTH]  # q_d* keeps the target of (7)
+            X_star[0, j] = -seg.depth  # q_d* keeps the target of (7)
         frame_to_p(frame, X, p_out)
         frame_to_p(frame, X_star, star_out)
         return 1
@@ -96,12 +104,12 @@ def segment_jets(
     nominal = np.empty((rows, 2))
     circle_jet(circle, t, nominal)
     projected = np.empty((rows, 2))
-    if project_on_faces(poly, seg_i[I_REM:I_REM + seg_i[I_NREM]], nominal, projected):
+    if project_on_faces(poly, seg.remaining, nominal, projected):
         return -1
     X = np.empty((rows, 2))
     frame_to_X(frame, projected, X)
-    nr = seg_i[I_NR]
-    if t < seg_f[F_BLEND_END]:
+    nr = seg.n_released
+    if t < seg.blend_end:
         released = np.empty((rows, nr))
         blend_jet(blend, t, released)
         for k in range(rows):
