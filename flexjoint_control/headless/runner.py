@@ -284,115 +284,137 @@ def simulate(
 
     ``compiled`` (default: when numba is enabled and the kernels cover the model): the samples
     on which the phase machine changes nothing run in :func:`.compiled_loop.run_samples`, the
-    others in the interpreted body below; both evaluate the same functions, so the values are
-    those of ``compiled=False`` bit for bit (test/test_jit.py).
+    others in the interpreted body (:meth:`_Run.samples`); both evaluate the same functions, so
+    the values are those of ``compiled=False`` bit for bit (test/test_jit.py).
     """
     loop = Loop(cfg, law)
-    h = cfg.sim.integrator.h
-    n = math.floor(duration / h + 1e-9)
-    nj, m = loop.plant.model.n, loop.plant.constraints.m
-    rec = {k: np.zeros((n + 1, nj)) for k in ("q", "dq", "theta", "dtheta", "U", "U_cmd")}
-    rec.update({k: np.zeros((n + 1, m)) for k in ("gap", "dgap", "lambda_", "lambda_d")})
-    rec.update({k: np.zeros((n + 1, 2)) for k in ("tip", "p_d", "p_nc")})
-    t_arr = np.zeros(n + 1)
-    V = np.zeros(n + 1)
-    stamp_a = np.zeros(n + 1, dtype=np.int64)
-    tau_a, wrench_a = np.zeros((n + 1, nj)), np.zeros((n + 1, 2))
+    n = math.floor(duration / cfg.sim.integrator.h + 1e-9)
+    rec, rows = _run_arrays(n, loop.plant.model.n, loop.plant.constraints.m)
     if sink is not None:
-        sink.bind({**rec, "stamp": stamp_a, "tau": tau_a, "wrench": wrench_a, "V": V})
-    phase = np.zeros(n + 1, dtype=np.int8)
-    status, message = "ok", ""
-    wall0 = time.perf_counter()
-    last_report = wall0
-    n_trans = 0
-    k = 0
-    q_a, dq_a, th_a, dth_a = rec["q"], rec["dq"], rec["theta"], rec["dtheta"]
-    U_a, Uc_a, gap_a, dgap_a = rec["U"], rec["U_cmd"], rec["gap"], rec["dgap"]
-    lam_a, lamd_a, pd_a, pnc_a = rec["lambda_"], rec["lambda_d"], rec["p_d"], rec["p_nc"]
-    machine = loop.machine
-    rows = {**rec, "t": t_arr, "V": V, "phase": phase, "stamp": stamp_a, "tau": tau_a,
-            "wrench": wrench_a}  # fmt: skip
-    run_rows = compiled_loop.RunRows(**{f: rows[f] for f in compiled_loop.RunRows._fields})
+        sink.bind({**rec, **{key: rows[key] for key in ("stamp", "tau", "wrench", "V")}})
     fast = loop.compiled_supported() if compiled is None else compiled
     if fast and not loop.compiled_supported():
         raise ValueError("simulate(compiled=True): numba is not enabled or no kernel covers "
                          "this model")
-    h_ns = loop.plant.h_ns
-    k = 0
-    while k <= n:
-        s = loop.sample  # sample k's states: row k (the command part follows)
-        t_arr[k] = s.t
-        q_a[k], dq_a[k], th_a[k], dth_a[k] = s.q, s.dq, s.theta, s.dtheta
-        U_a[k], gap_a[k], dgap_a[k], lam_a[k] = s.U, s.gap, s.dgap, s.lambda_
-        stamp_a[k], tau_a[k], wrench_a[k] = s.stamp_ns, s.tau_spring, s.wrench
-        if fast and k > 0 and (args := loop.phase_arguments()) is not None:
-            k_stop, reason, held, sat = compiled_loop.run_samples(
-                k, n, h_ns, loop.plant.inv_h, *args, run_rows
-            )
-            loop.saturated += sat
-            done = reason in (compiled_loop.DONE, compiled_loop.NON_FINITE)
-            if sink is not None:
-                sink.saturated = loop.saturated
-                sink.write_steps(k, k_stop + 1 if done else k_stop)
-            if k_stop > k:
-                loop.resync(k_stop, rows, held)
-                k = k_stop
-                s = loop.sample
-            if reason == compiled_loop.NON_FINITE:
-                status, message = "error", f"non-finite command at t = {s.t:.4f} s"
-                break
-            if done:
-                break
-            if progress and time.perf_counter() - last_report > 0.5:
-                last_report = time.perf_counter()
-                _progress(k / n, s.t, duration)
-        ref, cmd = loop.command(s)
-        Uc_a[k], lamd_a[k], pd_a[k], pnc_a[k] = cmd.U, cmd.lambda_d, ref.p_d, ref.p_nc
-        V[k] = cmd.V
-        phase[k] = PHASE_INDEX[machine.phase]
-        changed = len(machine.transitions) != n_trans
-        if sink is not None:
-            sink.saturated = loop.saturated  # the arm's commands_saturated, for diagnostics
-            sink.write_step(k, s.stamp_ns, machine.state(s.t) if changed or k == 0 else None,
-                            changed)
-        n_trans = len(machine.transitions)
-        if not (math.isfinite(cmd.V) and all(map(math.isfinite, cmd.U.tolist()))):
-            status, message = "error", f"non-finite command at t = {s.t:.4f} s"
-            break
-        if machine.failure:  # the task cannot leave its phase (PhaseMachine.failure)
-            status, message = "stuck", f"{machine.failure}; run stopped at t = {s.t:.3f} s"
-            break
-        if k == n:
-            break
-        loop.advance(cmd.U)
-        k += 1
-        if progress and time.perf_counter() - last_report > 0.5:
-            last_report = time.perf_counter()
-            _progress(k / n, s.t, duration)
+    run = _Run(loop, rows, n, sink, progress, duration)
+    k, status, message = run.samples(fast)
     if progress:
         _progress(1.0, duration, duration)
         sys.stderr.write("\n")
+    machine = loop.machine
     if status == "ok" and machine.timeouts:  # the task went on, but not as (3) says
         more = len(machine.timeouts) - 1
         status = "timeout"
         message = machine.timeouts[0] + (f" (and {more} more)" if more else "")
     last = k + 1
-    rec["tip"][:last] = loop.plant.model.tips(q_a[:last])
+    t_arr = rows["t"]
+    rec["tip"][:last] = loop.plant.model.tips(rows["q"][:last])
     out = {key: val[:last] for key, val in rec.items()}
     return RunResult(
         t=t_arr[:last],
-        V=V[:last],
-        phase=phase[:last],
-        cycles=loop.machine.cycles,
-        detaches=loop.machine.detaches,
-        transitions=loop.machine.transitions,
+        V=rows["V"][:last],
+        phase=rows["phase"][:last],
+        cycles=machine.cycles,
+        detaches=machine.detaches,
+        transitions=machine.transitions,
         counters={"steps": last - 1, "saturated_commands": loop.saturated,
                   "rounds": int((t_arr[last - 1] + 1e-9) // loop.plan.period)},
         status=status,
         message=message,
-        wall_time=time.perf_counter() - wall0,
+        wall_time=time.perf_counter() - run.wall0,
         **out,
     )
+
+
+def _run_arrays(n: int, nj: int, m: int) -> tuple[dict[str, Array], dict[str, Any]]:
+    """(RunResult's per-sample arrays but t, V, phase; every array of the run by name), n + 1
+    rows each (the same arrays in both)."""
+    rec = {k: np.zeros((n + 1, nj)) for k in ("q", "dq", "theta", "dtheta", "U", "U_cmd")}
+    rec.update({k: np.zeros((n + 1, m)) for k in ("gap", "dgap", "lambda_", "lambda_d")})
+    rec.update({k: np.zeros((n + 1, 2)) for k in ("tip", "p_d", "p_nc")})
+    rows = {**rec, "t": np.zeros(n + 1), "V": np.zeros(n + 1),
+            "phase": np.zeros(n + 1, dtype=np.int8), "stamp": np.zeros(n + 1, dtype=np.int64),
+            "tau": np.zeros((n + 1, nj)), "wrench": np.zeros((n + 1, 2))}  # fmt: skip
+    return rec, rows
+
+
+class _Run:
+    """The sample loop of :func:`simulate`: rows k = 0 … n, interpreted or compiled stretches."""
+
+    def __init__(self, loop: Loop, rows: dict[str, Any], n: int, sink: Any, progress: bool,
+                 duration: float) -> None:  # fmt: skip
+        self.loop, self.rows, self.n, self.sink = loop, rows, n, sink
+        self.progress, self.duration = progress, duration
+        self.wall0 = self.last_report = time.perf_counter()
+        self.run_rows = compiled_loop.RunRows(**{f: rows[f] for f in compiled_loop.RunRows._fields})
+
+    def samples(self, fast: bool) -> tuple[int, str, str]:
+        """Rows 0 … n (or up to the sample that stopped the run): (last k, status, message)."""
+        loop, n, sink, rows = self.loop, self.n, self.sink, self.rows
+        machine = loop.machine
+        n_trans = 0
+        k = 0
+        while k <= n:
+            s = loop.sample  # sample k's states: row k (the command part follows)
+            self._states(k, s)
+            if fast and k > 0 and (args := loop.phase_arguments()) is not None:
+                k, reason = self._compiled(k, args)
+                s = loop.sample
+                if reason == compiled_loop.NON_FINITE:
+                    return k, "error", f"non-finite command at t = {s.t:.4f} s"
+                if reason == compiled_loop.DONE:
+                    return k, "ok", ""
+                self._report(k, s.t)
+            ref, cmd = loop.command(s)
+            rows["U_cmd"][k], rows["lambda_d"][k] = cmd.U, cmd.lambda_d
+            rows["p_d"][k], rows["p_nc"][k] = ref.p_d, ref.p_nc
+            rows["V"][k] = cmd.V
+            rows["phase"][k] = PHASE_INDEX[machine.phase]
+            changed = len(machine.transitions) != n_trans
+            if sink is not None:
+                sink.saturated = loop.saturated  # the arm's commands_saturated, for diagnostics
+                sink.write_step(k, s.stamp_ns, machine.state(s.t) if changed or k == 0 else None,
+                                changed)  # fmt: skip
+            n_trans = len(machine.transitions)
+            if not (math.isfinite(cmd.V) and all(map(math.isfinite, cmd.U.tolist()))):
+                return k, "error", f"non-finite command at t = {s.t:.4f} s"
+            if machine.failure:  # the task cannot leave its phase (PhaseMachine.failure)
+                return k, "stuck", f"{machine.failure}; run stopped at t = {s.t:.3f} s"
+            if k == n:
+                break
+            loop.advance(cmd.U)
+            k += 1
+            self._report(k, s.t)
+        return k, "ok", ""
+
+    def _states(self, k: int, s: Sample) -> None:
+        """Row k's states from sample k."""
+        r = self.rows
+        r["t"][k], r["q"][k], r["dq"][k], r["theta"][k], r["dtheta"][k] = (s.t, s.q, s.dq,
+                                                                          s.theta, s.dtheta)
+        r["U"][k], r["gap"][k], r["dgap"][k], r["lambda_"][k] = s.U, s.gap, s.dgap, s.lambda_
+        r["stamp"][k], r["tau"][k], r["wrench"][k] = s.stamp_ns, s.tau_spring, s.wrench
+
+    def _compiled(self, k: int, args: tuple) -> tuple[int, int]:
+        """Samples from k in :func:`.compiled_loop.run_samples`; the loop resynchronised on the
+        sample it returned at: (that k, reason)."""
+        loop, sink = self.loop, self.sink
+        k_stop, reason, held, sat = compiled_loop.run_samples(
+            k, self.n, loop.plant.h_ns, loop.plant.inv_h, *args, self.run_rows
+        )
+        loop.saturated += sat
+        done = reason in (compiled_loop.DONE, compiled_loop.NON_FINITE)
+        if sink is not None:
+            sink.saturated = loop.saturated
+            sink.write_steps(k, k_stop + 1 if done else k_stop)
+        if k_stop > k:
+            loop.resync(k_stop, self.rows, held)
+        return k_stop, reason
+
+    def _report(self, k: int, t: float) -> None:
+        if self.progress and time.perf_counter() - self.last_report > 0.5:
+            self.last_report = time.perf_counter()
+            _progress(k / self.n, t, self.duration)
 
 
 def _warm_up() -> None:
