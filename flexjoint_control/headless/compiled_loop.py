@@ -128,6 +128,8 @@ def run_samples(
     plant_c, plant_planes, held, limit = plant
     ctrl_c, ctrl_planes, rigid, law, force_set = ctrl
     circle, poly, segment, l1, l2, elbow, forces = ref
+    (seg_kind, seg_blended, seg_S, seg_released, seg_remaining, seg_blend_end, seg_depth,
+     seg_frame, seg_blend) = segment  # fmt: skip
     lam_mode, active, nu_p, lam_t0, lam_t1, lam0, removed, C_2 = forces
     t_guard, new, settle, impact_force, impact_gap, settle_gap, settle_velocity = guards
     (t_a, q_a, dq_a, th_a, dth_a, U_a, Uc_a, V_a, gap_a, dgap_a, lam_a, lamd_a, pd_a, pnc_a,
@@ -156,7 +158,9 @@ def run_samples(
                                        settle_velocity, impact_force):  # fmt: skip
             return k, GUARD, held, saturated
         # -- the reference (PhaseMachine.reference) ---------------------------------------------
-        code = segment_jets(circle, poly, segment, t, p_jet, p_star)
+        code = segment_jets(circle, poly, seg_kind, seg_blended, seg_S, seg_released,
+                            seg_remaining, seg_blend_end, seg_depth, seg_frame, seg_blend, t,
+                            p_jet, p_star)  # fmt: skip
         if code < 0 or ik_jet_two_link(l1, l2, elbow, p_jet, q_d) != IK_OK:
             return k, PYTHON, held, saturated
         qs = q_d
@@ -238,9 +242,9 @@ def run_samples(
             lam_out[ia] = za * inv_h
             if ib >= 0:
                 lam_out[ib] = zb * inv_h
-        tau1, tau2, fx, fy, gd = outputs(nq1, nq2, nv1, nv2, nt1, nt2,
-                                          no_lambda if kind == IMPULSE_NONE else lam_out, plant_c,
-                                          plant_planes)  # fmt: skip
+        lam_step = no_lambda if kind == IMPULSE_NONE else lam_out
+        tau1, tau2, fx, fy, gd = outputs(nq1, nq2, nv1, nv2, nt1, nt2, lam_step, plant_c,
+                                         plant_planes)  # fmt: skip
         tau_a[j, 0], tau_a[j, 1] = tau1, tau2
         wrench_a[j, 0], wrench_a[j, 1] = fx, fy
         for i in range(m):

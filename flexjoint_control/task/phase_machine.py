@@ -509,7 +509,7 @@ class PhaseMachine:
         seg = self._seg
         plan = self.plan
         p_jet, p_star = np.empty((JET_ORDER + 1, 2)), np.empty((JET_ORDER + 1, 2))
-        code = segment_jets(plan.circle_data, plan.polygon.data, seg.numeric(plan), t, p_jet,
+        code = segment_jets(plan.circle_data, plan.polygon.data, *seg.numeric(plan), t, p_jet,
                             p_star)  # fmt: skip
         if code < 0:  # parallel disjoint faces: the checked projection raises, naming them
             plan.polygon.project_on(plan.nominal(t), seg.remaining or seg.S)

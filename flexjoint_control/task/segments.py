@@ -57,7 +57,15 @@ class Segment(NamedTuple):
 def segment_jets(
     circle: Array,
     poly: Array,
-    seg: Segment,
+    kind: int,
+    blended: bool,
+    S: IntArray,
+    n_released: int,
+    remaining: IntArray,
+    blend_end: float,
+    depth: float,
+    frame: Array,
+    blend: Array,
     t: float,
     p_out: Array,
     star_out: Array,
@@ -66,23 +74,22 @@ def segment_jets(
     ``star_out`` ((5, 2) each). Returns 1 if p_d* was written, 0 if not, −1 if a projection
     met parallel disjoint faces (the caller raises).
 
-    ``circle`` is :attr:`~.geometry.Circle.data`, ``poly`` :attr:`~.geometry.Polygon.data`.
+    ``circle`` is :attr:`~.geometry.Circle.data`, ``poly`` :attr:`~.geometry.Polygon.data`;
+    ``kind`` … ``blend`` are the fields of a :class:`Segment` (``segment_jets(circle, poly,
+    *segment, t, p_out, star_out)``: scalars and arrays, which numba's dispatcher types fastest).
     """
-    kind = seg.kind
-    blend = seg.blend
     rows = p_out.shape[0]
     if kind == FREE:
         circle_jet(circle, t, p_out)
         return 0
     if kind == FACE:
-        if seg.blended and t < seg.blend_end:
+        if blended and t < blend_end:
             blend_jet(blend, t, p_out)
             return 0
         circle_jet(circle, t, star_out)  # scratch
-        if project_on_faces(poly, seg.S, star_out, p_out):
+        if project_on_faces(poly, S, star_out, p_out):
             return -1
         return 0
-    frame = seg.frame
     if kind == APPROACH:
         X = np.empty((rows, 2))
         blend_jet(blend, t, X)
@@ -92,11 +99,11 @@ def segment_jets(
         X = np.empty((rows, 2))
         blend_jet(blend, t, X)
         X_star = X.copy()
-        for j in range(seg.S.shape[0]):
+        for j in range(S.shape[0]):
             for k in range(rows):
                 X[k, j] = 0.0  # q_d on the boundary after t₀ (Section 3.3)
                 X_star[k, j] = 0.0
-            X_star[0, j] = -seg.depth  # q_d* keeps the target of (7)
+            X_star[0, j] = -depth  # q_d* keeps the target of (7)
         frame_to_p(frame, X, p_out)
         frame_to_p(frame, X_star, star_out)
         return 1
@@ -104,12 +111,12 @@ def segment_jets(
     nominal = np.empty((rows, 2))
     circle_jet(circle, t, nominal)
     projected = np.empty((rows, 2))
-    if project_on_faces(poly, seg.remaining, nominal, projected):
+    if project_on_faces(poly, remaining, nominal, projected):
         return -1
     X = np.empty((rows, 2))
     frame_to_X(frame, projected, X)
-    nr = seg.n_released
-    if t < seg.blend_end:
+    nr = n_released
+    if t < blend_end:
         released = np.empty((rows, nr))
         blend_jet(blend, t, released)
         for k in range(rows):
