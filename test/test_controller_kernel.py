@@ -106,7 +106,7 @@ def assert_same(fast, generic, sample: Sample, ref: Reference) -> Command:
 
 # -- compiled versus interpreted -------------------------------------------------------------------
 #: the kernel module's @njit functions
-NJIT = ("_delassus", "_solve", "_terms", "flexible_kernel", "rigid_kernel")
+NJIT = ("_delassus", "_solve", "_ur_rates", "_terms", "flexible_kernel", "rigid_kernel")
 _twins: dict[int, tuple[FlexibleController, TwoLinkControlKernel]] = {}
 
 

@@ -103,6 +103,56 @@ def _solve(n: int, A: tuple, b0: float, b1: float) -> tuple[float, float]:
 
 
 @njit
+def _ur_rates(
+    M11: float, M12: float, M22: float, dM11: float, dM12: float, ddM11: float, ddM12: float,
+    C11: float, C12: float, C21: float, dC11: float, dC12: float, dC21: float, ddC11: float,
+    ddC12: float, ddC21: float, G1: float, G2: float, dG1: float, dG2: float, ddG1: float,
+    ddG2: float, dqr1: float, dqr2: float, ddqr1: float, ddqr2: float, d3qr1: float,
+    d3qr2: float, d4qr1: float, d4qr2: float, sg1: float, sg2: float, dsg1: float, dsg2: float,
+    ddsg1: float, ddsg2: float, g1: float,
+) -> tuple:  # fmt: skip
+    """U_r of (5), M q̈_r + C q̇_r + G − γ₁ s̄₁, and its first two time derivatives, from the jets
+    of M (M₂₂ constant, C₂₂ = 0), C, G, q_r and s̄₁ along the motion; also M q̈_r (for F of
+    (11)). Returns (M q̈_r, U_r, U̇_r, Ü_r), each as two floats."""
+    Mddqr1 = M11 * ddqr1 + M12 * ddqr2
+    Mddqr2 = M12 * ddqr1 + M22 * ddqr2
+    U1 = Mddqr1 + (C11 * dqr1 + C12 * dqr2) + G1 - g1 * sg1
+    U2 = Mddqr2 + C21 * dqr1 + G2 - g1 * sg2
+    dU1 = (
+        (dM11 * ddqr1 + dM12 * ddqr2)
+        + (M11 * d3qr1 + M12 * d3qr2)
+        + (dC11 * dqr1 + dC12 * dqr2)
+        + (C11 * ddqr1 + C12 * ddqr2)
+        + dG1
+        - g1 * dsg1
+    )
+    dU2 = (
+        dM12 * ddqr1 + (M12 * d3qr1 + M22 * d3qr2) + dC21 * dqr1 + C21 * ddqr1 + dG2 - g1 * dsg2
+    )
+    ddU1 = (
+        (ddM11 * ddqr1 + ddM12 * ddqr2)
+        + 2.0 * (dM11 * d3qr1 + dM12 * d3qr2)
+        + (M11 * d4qr1 + M12 * d4qr2)
+        + (ddC11 * dqr1 + ddC12 * dqr2)
+        + 2.0 * (dC11 * ddqr1 + dC12 * ddqr2)
+        + (C11 * d3qr1 + C12 * d3qr2)
+        + ddG1
+        - g1 * ddsg1
+    )
+    ddU2 = (
+        ddM12 * ddqr1
+        + 2.0 * dM12 * d3qr1
+        + (M12 * d4qr1 + M22 * d4qr2)
+        + ddC21 * dqr1
+        + 2.0 * dC21 * ddqr1
+        + C21 * d3qr1
+        + ddG2
+        - g1 * ddsg2
+    )
+    return Mddqr1, Mddqr2, U1, U2, dU1, dU2, ddU1, ddU2
+
+
+@njit
 def _terms(
     c: Any, planes: Any,
     q1: float, q2: float, v1: float, v2: float, tau1: float, tau2: float,
@@ -334,41 +384,11 @@ def _terms(
         ddsg1, ddsg2 = j1 - d3qr1, j2 - d3qr2
 
     # U_r of (5) and its two derivatives along the motion
-    Mddqr1 = M11 * ddqr1 + M12 * ddqr2
-    Mddqr2 = M12 * ddqr1 + M22 * ddqr2
-    U1 = Mddqr1 + (C11 * dqr1 + C12 * dqr2) + G1 - g1 * sg1
-    U2 = Mddqr2 + C21 * dqr1 + G2 - g1 * sg2
-    dU1 = (
-        (dM11 * ddqr1 + dM12 * ddqr2)
-        + (M11 * d3qr1 + M12 * d3qr2)
-        + (dC11 * dqr1 + dC12 * dqr2)
-        + (C11 * ddqr1 + C12 * ddqr2)
-        + dG1
-        - g1 * dsg1
-    )
-    dU2 = (
-        dM12 * ddqr1 + (M12 * d3qr1 + M22 * d3qr2) + dC21 * dqr1 + C21 * ddqr1 + dG2 - g1 * dsg2
-    )
-    ddU1 = (
-        (ddM11 * ddqr1 + ddM12 * ddqr2)
-        + 2.0 * (dM11 * d3qr1 + dM12 * d3qr2)
-        + (M11 * d4qr1 + M12 * d4qr2)
-        + (ddC11 * dqr1 + ddC12 * dqr2)
-        + 2.0 * (dC11 * ddqr1 + dC12 * ddqr2)
-        + (C11 * d3qr1 + C12 * d3qr2)
-        + ddG1
-        - g1 * ddsg1
-    )
-    ddU2 = (
-        ddM12 * ddqr1
-        + 2.0 * dM12 * d3qr1
-        + (M12 * d4qr1 + M22 * d4qr2)
-        + ddC21 * dqr1
-        + 2.0 * dC21 * ddqr1
-        + C21 * d3qr1
-        + ddG2
-        - g1 * ddsg2
-    )
+    Mddqr1, Mddqr2, U1, U2, dU1, dU2, ddU1, ddU2 = _ur_rates(
+        M11, M12, M22, dM11, dM12, ddM11, ddM12, C11, C12, C21, dC11, dC12, dC21, ddC11, ddC12,
+        ddC21, G1, G2, dG1, dG2, ddG1, ddG2, dqr1, dqr2, ddqr1, ddqr2, d3qr1, d3qr2, d4qr1, d4qr2,
+        sg1, sg2, dsg1, dsg2, ddsg1, ddsg2, g1,
+    )  # fmt: skip
 
     if rows:
         # θ̃ at λ_d = λ*: U_c⁰ = U_nc − (1 + K_f) ∇gᵀλ* + K_f P_q, θ̃⁰ = θ − q_d − K⁻¹U_c⁰
