@@ -38,7 +38,7 @@ records and its message indexes after them, so a chunk is one ``write`` without 
 from flexjoint_bag.errors import BagError
 from flexjoint_bag.mcap import CHUNK_OPENING
 from flexjoint_bag.metadata import TopicInfo
-from flexjoint_bag.qos import QosProfile, contract_qos, offered_qos
+from flexjoint_bag.qos import QosProfile, offered_qos
 from flexjoint_bag.reader import BagMessage, BagReader
 from flexjoint_bag.repair import RepairReport, repair
 from flexjoint_bag.writer import (
@@ -60,7 +60,6 @@ __all__ = [
     "QosProfile",
     "RepairReport",
     "TopicInfo",
-    "contract_qos",
     "offered_qos",
     "repair",
 ]

@@ -110,8 +110,3 @@ def offered_qos(topic: str, reliability: str = contract.QOS_RELIABLE) -> QosProf
     transient-local, depth 1). ``reliability`` follows the nodes' ``qos_reliability``."""
     durability, depth = contract.topic_qos(topic)
     return QosProfile(reliability, durability, "keep_last", depth)
-
-
-#: The former name, still called by flexjoint_control/nodes/supervisor.py (owned by another
-#: change at the time of the rename); to go once that call reads ``offered_qos``.
-contract_qos = offered_qos

@@ -187,7 +187,7 @@ class SupervisorNode(Node):
         self.bag_path = self.writer.path
         reliability = s[contract.QOS_RELIABILITY_PARAM]
         for topic, type_name in _RECORDED.items():
-            qos = bagmod.contract_qos(contract.TASK_PHASE if topic in _LATCHED else topic,
+            qos = bagmod.offered_qos(contract.TASK_PHASE if topic in _LATCHED else topic,
                                       reliability)  # fmt: skip
             self.writer.create_topic(topic, type_name, qos=qos)
 
