@@ -36,7 +36,7 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml pyproject.toml
 # pytest exits 5 when it collects no test: any non-zero status fails the target.
 test: venv
 	$(PY) -m ruff check .
-	$(PY) -m pytest -q test
+	$(PY) -m pytest -q --durations=30 test
 
 demo: venv
 	$(VENV)/bin/flexjoint demo

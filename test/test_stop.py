@@ -160,6 +160,9 @@ qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
 pub = node.create_publisher(JointState, "joint_states", qos)
 msg = JointState(name=["j1", "j2"], position=[0.0, 0.0], velocity=[0.0, 0.0],
                  effort=[0.0, 0.0])
+import time
+while pub.get_subscription_count() == 0:  # the recorder matched: every sample can reach it
+    time.sleep(0.01)
 print("flooding", flush=True)
 k = 0
 while True:
