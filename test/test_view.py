@@ -13,8 +13,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from flexjoint_bag import BagReader, BagWriter
-from flexjoint_bag.qos import QOS_LATCHED
+from flexjoint_bag import BagReader, BagWriter, QosProfile
 from flexjoint_common import msgdefs
 from flexjoint_common.arm_markers import arm_markers
 from flexjoint_common.constraints import HalfPlaneSet
@@ -33,7 +32,8 @@ def _bag(path: Path) -> tuple[bytes, list[tuple[int, bytes]]]:
     urdf = encode_string(arm_urdf(cfg.arm))
     arrays = []
     with BagWriter(path) as w:
-        w.create_topic("robot_description", "std_msgs/msg/String", qos=QOS_LATCHED)
+        latched = QosProfile(durability="transient_local", depth=1)  # as robot_state_publisher
+        w.create_topic("robot_description", "std_msgs/msg/String", qos=latched)
         w.create_topic("arm_markers", MARKER_ARRAY)
         t0 = 1_000_000_000
         w.write("robot_description", urdf, t0)
