@@ -367,7 +367,7 @@ def bringup(
             sup_priority = max(priority - RECORDER_PRIORITY_OFFSET, 1) if priority > 0 else 0
             sup = launcher.start_node("supervisor", [
                 f"ready_file:={ready}", *law_param, f"auto_reset:={int(auto_reset)}",
-                *extra.get("supervisor", [])],
+                "end_on_fault:=true", *extra.get("supervisor", [])],
                 sup_priority)  # fmt: skip
             deadline = time.monotonic() + READY_TIMEOUT
             while not os.path.exists(ready) and outcome is None:

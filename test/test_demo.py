@@ -41,7 +41,7 @@ def test_demo_runs_the_paper_task_and_writes_its_report(tmp_path, ros_domain_id,
     (round0,) = summary["rounds"]
     assert round0["finite"] and {"free", "approach", "impact", "constrained"} <= set(
         round0["phases"]
-    ), round0
+    ), (round0, summary.get("cycles"), out)
     cycle = summary["cycles"][0]
     assert cycle["active"] == ["floor"] and cycle["tau_0"] < cycle["t_0"] < cycle["t_f"] < 4.0
     assert round0["lambda_vs_nu_p"]["floor"]["max_rel_error"] < 0.05, round0

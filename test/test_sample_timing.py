@@ -227,7 +227,7 @@ def test_controller_node_runs_its_phase_machine_and_law_at_the_stamps(ros_domain
             for _ in range(2):  # the plant at 1 kHz, the command held over the sample period
                 state = plant.step(state, U).state
         assert approach_at is not None and tau_0 <= approach_at < tau_0 + 0.0025
-        assert node._machine.phase is Phase.APPROACH
+        assert node._replica.machine.phase is Phase.APPROACH
         assert len(sent) == n and node.counters["samples"] == n
         node.destroy_node()
     finally:

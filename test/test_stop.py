@@ -100,7 +100,10 @@ def _finalized(bag: Path) -> BagReader:
 def test_sigterm_to_a_running_bringup_stops_every_node_and_finalizes_the_bag(
     tmp_path, ros_domain_id
 ):
-    proc, lines, pids = _bringup(tmp_path, "--mode", "realtime", "--duration", "30")
+    # the stop path is under test, not this machine's timing: a stall of the (normal-priority)
+    # arm does not latch its deadline fault here (a fault now ends the run: end_on_fault)
+    proc, lines, pids = _bringup(tmp_path, "--mode", "realtime", "--duration", "30",
+                                 "--set", "simulator.max_missed_commands=1000000000")
     assert set(pids) == {"supervisor", "simulator", "controller"}, lines
     _wait_for_origin(tmp_path)
     time.sleep(0.5)  # running: commands flow

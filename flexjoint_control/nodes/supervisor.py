@@ -132,6 +132,9 @@ def _params() -> list[NodeParam]:
                   integer("auto_reset", ge=0)),
         NodeParam("auto_reset_delay", 0.5, "time in fault before an automatic reset [s]",
                   number("auto_reset_delay", ge=0.0)),
+        NodeParam("end_on_fault", False, "an arm fault that no automatic reset is left for ends "
+                  "the run (as the duration would) instead of waiting for an operator's reset",
+                  boolean("end_on_fault")),
     ]  # fmt: skip
 
 
@@ -194,6 +197,7 @@ class SupervisorNode(Node):
         self._assembler = SampleAssembler()
         self._machine: PhaseMachine | None = None
         self._origin_ns: int | None = None
+        self._ended_origin_ns: int | None = None  # the origin of the last task that ended
         self._task = 0
         self._latest: tuple[JointStateFields, ...] | None = None
         self._last_stamp = -1
@@ -391,6 +395,13 @@ class SupervisorNode(Node):
             self._next_diag = 0
         elif state == contract.FAULT and self._origin_ns is not None and self._end_stamp is None:
             self._end_task(f"arm fault: {values.get('fault_reason', '')}")
+            if (self.settings["end_on_fault"]
+                    and self.counters["auto_resets"] >= self.settings["auto_reset"]):
+                self._end_stamp = max(self._last_stamp, 0)  # the run ends here: drain, finalize
+                self._drain_deadline = time.perf_counter_ns() + round(
+                    self.settings["drain_timeout"] * NS
+                )
+                self.get_logger().warn("end_on_fault: no automatic reset left, the run ends")
 
     # -- the task -----------------------------------------------------------------------------
     def _on_state(self, slot: int, data: bytes) -> None:
@@ -470,6 +481,7 @@ class SupervisorNode(Node):
             self.published[contract.TASK_PHASE] += 1
             self._past_cycles += [(self._task, c) for c in machine.cycles]
         self._machine = None
+        self._ended_origin_ns = self._origin_ns
         self._origin_ns = None
         self._latest = self._last_fields  # where the arm is: the next task's origin
         self._assembler.clear()  # incomplete samples of the old run
@@ -664,7 +676,8 @@ class SupervisorNode(Node):
             "bag": str(self.bag_path),
             "complete": self._finished and self.writer.finalized and self.writer.failure is None,
             "end_stamp_ns": self._end_stamp,
-            "origin_ns": self._origin_ns,
+            # the running task's origin, else the last one's (a fault ended it)
+            "origin_ns": self._origin_ns if self._origin_ns is not None else self._ended_origin_ns,
             "task": self._task,
             "log_clock": self.clock_kind,
             "law": self.config.control.law,
