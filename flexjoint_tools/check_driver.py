@@ -794,6 +794,18 @@ def _trailing_misses(rec: Recording, last_stamp_ns: int, joints: Sequence[str],
     return count
 
 
+def _skipped_periods(stamps: Sequence[int]) -> int:
+    """Sample periods with no sample between consecutive ``stamps`` (the median gap is the
+    period): the deadlines a late tick of the arm's loop skipped."""
+    if len(stamps) < 3:
+        return 0
+    gaps = np.diff(np.asarray(stamps, dtype=np.int64))
+    period = float(np.median(gaps))
+    if period <= 0:
+        return 0
+    return int(np.sum(np.maximum(np.rint(gaps / period) - 1, 0)))
+
+
 def check_fault(rec: Recording, joints: Sequence[str], limit: Array, run: FaultRun) -> CheckResult:
     """Missed deadlines → fault after max_missed_commands, brakes, commands ignored, reset."""
     problems = []
@@ -804,6 +816,8 @@ def check_fault(rec: Recording, joints: Sequence[str], limit: Array, run: FaultR
     n_applied = nonzero.index(False) if False in nonzero else len(nonzero)
     # misses already counted when the commands stopped (late commands just before) shorten it
     late = _trailing_misses(rec, run.last_stamp_ns, joints, limit)
+    # periods a late tick skipped count as missed deadlines too (no sample published for them)
+    late += _skipped_periods([m.stamp_ns for m in ms[: n_applied + 1]])
     expected = range(max(1, run.max_missed - late), run.max_missed + 2)
     held_in_fault = rec.sim_time and n_applied == len(ms) and n_applied in expected
     if not ms:

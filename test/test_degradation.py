@@ -64,10 +64,12 @@ def test_two_busy_processes_beside_a_realtime_run_no_divergence(tmp_path, ros_do
     assert np.all(np.isfinite(V))
     cycles = res.summary["cycles"]
     first = [c["V_tau_0"] for c in cycles if c["task"] == 1 and c["tau_0"] < PERIOD_NS / NS]
-    assert first, cycles
-    bound = 10.0 * max(first)
+    # a fault before the first landing (a stall of the loaded arm's own loop counts its skipped
+    # periods) is the other allowed outcome: then no V(tau_0) bounds V, the fault must be clean
+    assert first or faults, cycles
+    bound = 10.0 * max(first) if first else float("inf")
     later = V[(V_stamp - origin >= PERIOD_NS) & (V_stamp <= (fault_ns or V_stamp.max()))]
-    ratio = float(later.max() / max(first)) if later.size else float("nan")
+    ratio = float(later.max() / max(first)) if later.size and first else float("nan")
 
     # never a command older than max_missed_commands periods applied
     applied = np.any(ms["effort"] != 0.0, axis=1)
