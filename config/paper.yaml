@@ -58,6 +58,7 @@
       transition_fallback: constrained  # at the bound: plastic closure (constrained) | abort
       detection:
         impact_gap: 1.0e-6
+        impact_velocity: 1.0e-3       # t0 by the gap: gap rate >= -this (percussion applied)
         impact_force: 1.0e-6
         settle_gap: 1.0e-6
         settle_velocity: 1.0e-4

@@ -73,7 +73,12 @@ class DetectionParams:
     """State-based detection of the transition instants (NOTES 9)."""
 
     impact_gap: float = param(
-        1e-6, doc="first impact t₀: gap <= this, or λ > impact_force", unit="m", gt=0.0
+        1e-6, doc="first impact t₀: gap <= this with ġ >= -impact_velocity, or λ > impact_force",
+        unit="m", gt=0.0,
+    )
+    impact_velocity: float = param(
+        1e-3, doc="first impact t₀ by the gap: ġ >= -this (the percussion applied, not a sample "
+        "at the boundary still approaching it)", unit="m/s", gt=0.0,
     )
     impact_force: float = param(1e-6, doc="first impact t₀: λ above this", unit="N", ge=0.0)
     settle_gap: float = param(

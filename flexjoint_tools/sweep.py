@@ -25,6 +25,7 @@ PNG plots and, on request, bags. A run that raises is a row with its error.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import copy
 import dataclasses
 import hashlib
@@ -56,7 +57,9 @@ __all__ = [
     "SweepSpec",
     "WarmKernels",
     "add_arguments",
+    "batch_size",
     "execute",
+    "execute_batch",
     "expand",
     "load_spec",
     "run",
@@ -70,6 +73,8 @@ INT_FAMILIES = ("impacts", "rounds_completed", "saturations", "non_finite")
 #: the metrics drawn against the varied keys (those kept, besides ``rank_by``)
 PLOTTED = ("lambda_error_max", "penetration_max", "rounds_completed")
 CHECKPOINT_PERIOD = 2.0  # s between rewrites of the table while the sweep runs
+MAX_BATCH = 8  # runs per Dask task at most (:func:`batch_size`)
+BATCHES_PER_WORKER = 4  # Dask tasks per worker at least, when there are runs enough
 #: a row's status: finished ok; finished with a t_f forced at the bound on I_k (the run's
 #: ``timeout``); stopped by itself (``stuck``, a non-finite command: the row's ``error``);
 #: raised (configuration error, exception: the row's ``error``); lost with its worker
@@ -364,6 +369,18 @@ def execute(task: RunTask) -> dict[str, Any]:
     return row
 
 
+def execute_batch(tasks: Sequence[RunTask]) -> list[dict[str, Any]]:
+    """:func:`execute` of several runs, one Dask task (the scheduler's and the client's work
+    per task, a few ms, spread over the batch)."""
+    return [execute(t) for t in tasks]
+
+
+def batch_size(runs: int, workers: int) -> int:
+    """Runs per Dask task: about :data:`BATCHES_PER_WORKER` tasks a worker (load balance, a
+    progress bar that moves), at most :data:`MAX_BATCH` runs (what a killed worker loses)."""
+    return max(1, min(MAX_BATCH, runs // (BATCHES_PER_WORKER * max(workers, 1))))
+
+
 def _execute(task: RunTask) -> dict[str, Any]:
     from flexjoint_common.constraints import HalfPlaneSet
     from flexjoint_control.headless.runner import simulate
@@ -396,9 +413,20 @@ except ImportError:  # distributed not installed: `flexjoint sweep` says so when
     WorkerPlugin = object  # type: ignore[assignment,misc]
 
 
+#: the worker's statistical profiler: every 10 ms it takes the GIL from the run's thread to walk
+#: its stack (``distributed.worker.profile``), about 7 % of a run's CPU; paused during a sweep
+PROFILER_CALLBACKS = ("profile", "profile-cycle")
+#: the worker's event-loop monitors (tick 20 ms, memory 100 ms, system 500 ms): about 5 % of a
+#: core between them, taken from the run's thread; run every SLOW_MONITOR_MS during a sweep
+SLOW_CALLBACKS = ("tick", "memory_monitor", "monitor")
+SLOW_MONITOR_MS = 1000.0
+
+
 class WarmKernels(WorkerPlugin):
     """Imports and compiles (or loads from numba's cache) every kernel once per worker process,
-    so that no run pays it (:func:`flexjoint_common.jit.warm_up`)."""
+    so that no run pays it (:func:`flexjoint_common.jit.warm_up`); pauses the worker's profiler
+    (:data:`PROFILER_CALLBACKS`) and slows its monitors (:data:`SLOW_CALLBACKS`) until the sweep
+    removes the plugin (teardown restores them)."""
 
     name = "flexjoint-warm-kernels"
 
@@ -406,6 +434,21 @@ class WarmKernels(WorkerPlugin):
         from flexjoint_common import jit
 
         jit.warm_up()
+        callbacks = getattr(worker, "periodic_callbacks", {})
+        self._paused = [callbacks[k] for k in PROFILER_CALLBACKS
+                        if k in callbacks and callbacks[k].is_running()]  # fmt: skip
+        for pc in self._paused:
+            pc.stop()
+        self._slowed = [(pc, pc.callback_time) for k in SLOW_CALLBACKS
+                        if (pc := callbacks.get(k)) is not None]  # fmt: skip
+        for pc, period in self._slowed:
+            pc.callback_time = max(period, SLOW_MONITOR_MS)
+
+    def teardown(self, worker: Any) -> None:
+        for pc in getattr(self, "_paused", ()):
+            pc.start()
+        for pc, period in getattr(self, "_slowed", ()):
+            pc.callback_time = period
 
 
 # -- the table -----------------------------------------------------------------------------------
@@ -593,8 +636,11 @@ def _run_tasks(spec, out, tasks, todo, rows, scheduler, workers, progress, worst
         bar = tqdm(total=len(tasks), initial=len(rows), unit="run", desc="sweep",
                    file=sys.stderr, disable=not progress, dynamic_ncols=True)  # fmt: skip
         token = uuid.uuid4().hex[:8]  # this sweep's tasks, apart from another client's
-        by_key = {f"flexjoint-run-{t.index}-{t.run_id}-{token}": t for t in todo}
-        pending = as_completed(client.map(execute, todo, key=list(by_key), pure=False))
+        size = batch_size(len(todo), len(client.scheduler_info().get("workers", {})))
+        batches = [todo[i:i + size] for i in range(0, len(todo), size)]
+        by_key = {f"flexjoint-runs-{b[0].index}-{b[0].run_id}-{len(b)}-{token}": b
+                  for b in batches}  # fmt: skip
+        pending = as_completed(client.map(execute_batch, batches, key=list(by_key), pure=False))
         last = time.monotonic()
         with open(out / JOURNAL, "a") as journal:
             while not pending.is_empty():
@@ -605,17 +651,19 @@ def _run_tasks(spec, out, tasks, todo, rows, scheduler, workers, progress, worst
                     time.sleep(0.05)
                     continue
                 for fut in batch:
-                    task = by_key[fut.key]
+                    runs = by_key[fut.key]
                     try:
-                        row = fut.result()
+                        done = fut.result()
                     except Exception as exc:  # the worker died (KilledWorker), cancelled, ...
-                        row = {"run": task.index, "run_id": task.run_id, "status": "lost",
-                               "error": f"{type(exc).__name__}: {exc}"}  # fmt: skip
+                        why = f"{type(exc).__name__}: {exc}"
+                        done = [{"run": t.index, "run_id": t.run_id, "status": "lost",
+                                 "error": why} for t in runs]  # fmt: skip
                     fut.release()
-                    rows[task.index] = row
-                    journal.write(json.dumps(row) + "\n")  # NaN as NaN
+                    for task, row in zip(runs, done, strict=True):
+                        rows[task.index] = row
+                        journal.write(json.dumps(row) + "\n")  # NaN as NaN
                     journal.flush()
-                    bar.update(1)
+                    bar.update(len(runs))
                 if time.monotonic() - last > CHECKPOINT_PERIOD:
                     _write_table(out, build_table(spec, tasks, rows))
                     last = time.monotonic()
@@ -628,6 +676,9 @@ def _run_tasks(spec, out, tasks, todo, rows, scheduler, workers, progress, worst
         for s, h in previous.items():
             signal.signal(s, h)
         if client is not None:
+            if cluster is None and not _STOP:  # another's cluster: its workers' profiler back
+                with contextlib.suppress(Exception):
+                    client.unregister_worker_plugin(WarmKernels.name)
             client.close()
         if cluster is not None:
             cluster.close()

@@ -7,7 +7,9 @@ scales it, ``--loop`` starts again), broadcasting the bag's time, so that Foxglo
 and 3D panel (``/arm_markers``, frame ``world``) follow the run. Playback starts when the first
 client subscribes (``--no-wait``: at once); a client subscribing to a latched topic
 (``robot_description``, ``task_phase``) gets its latest message at once, as from a
-transient-local publisher. SIGINT / SIGTERM stop it (exit status 0); a bag it cannot read is a
+transient-local publisher. After the last message the server stays up ``--linger`` seconds
+(default 1), still answering late subscribers of latched topics, so that clients receive what
+was sent before it closes. SIGINT / SIGTERM stop it (exit status 0); a bag it cannot read is a
 one-line error (exit status 2).
 """
 
@@ -47,8 +49,8 @@ class _Listener:
 
 def serve_bag(
     bag: Path, *, host: str = "127.0.0.1", port: int = 8765, rate: float = 1.0,
-    loop: bool = False, wait: bool = True, stop: threading.Event | None = None,
-    say: Any = print,
+    loop: bool = False, wait: bool = True, linger: float = 1.0,
+    stop: threading.Event | None = None, say: Any = print,
 ) -> int:  # fmt: skip
     """Serve ``bag`` until it has played (every loop, with ``loop``) or ``stop`` is set."""
     import foxglove
@@ -58,6 +60,8 @@ def serve_bag(
 
     if not rate > 0:
         raise ConfigError("--rate", f"must be > 0, got {rate}")
+    if not linger >= 0:
+        raise ConfigError("--linger", f"must be >= 0, got {linger}")
     try:
         reader = BagReader(bag)
         if not reader.topics:
@@ -121,6 +125,11 @@ def serve_bag(
                 raise ConfigError("BAG", str(exc)) from None
             if not loop:
                 break
+        end = time.monotonic() + linger
+        while not stop.is_set() and time.monotonic() < end:
+            answer_new_subscribers()
+            time.sleep(0.02)
+        answer_new_subscribers()
         say(f"foxglove: {played} messages served", flush=True)
         return 0
     finally:
@@ -133,6 +142,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--port", type=int, default=8765, help="port (default 8765; 0: any free)")
     p.add_argument("--rate", type=float, default=1.0, help="playback speed (default 1)")
     p.add_argument("--loop", action="store_true", help="start again at the end")
+    p.add_argument("--linger", type=float, default=1.0,
+                   help="seconds the server stays up after the last message (default 1)")
     p.add_argument("--no-wait", dest="wait", action="store_false",
                    help="play at once, not when the first client subscribes")
 
@@ -142,4 +153,5 @@ def run(args: argparse.Namespace) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     return serve_bag(args.bag, host=args.host, port=args.port, rate=args.rate, loop=args.loop,
-                     wait=args.wait, stop=stop, say=lambda *a, **k: print(*a, **k))  # fmt: skip
+                     wait=args.wait, linger=args.linger, stop=stop,
+                     say=lambda *a, **k: print(*a, **k))  # fmt: skip

@@ -5,7 +5,7 @@ and the controller at bring-up's SCHED_FIFO where the OS allows it). Whatever th
 the run must either
 
 - have no fault, and V (6) stay bounded: from the second round on, V ≤ 10 × the largest V(τ₀)
-  of the first round (the headless paper run: max V 0.12 against 10 × 0.042), V finite; or
+  of the first round (the headless paper run: max V 0.059 against 10 × 0.042), V finite; or
 - end in a clean fault: the arm never applies a command older than ``max_missed_commands``
   periods (every sample with a non-zero applied torque is within that many periods, plus one
   step and 2 ms of stamp jitter, of the newest command stamped before it), the fault reason is

@@ -133,13 +133,22 @@ def test_detach_at_the_timeout_when_the_force_stays(machine: PhaseMachine) -> No
 
 def test_impact_detected_on_the_new_constraints_only() -> None:
     new = np.array([1], dtype=np.int64)
-    lam, gap = np.array([5.0, 0.0, 0.0]), np.array([-1.0, 0.3, 0.3])
-    assert not impact_detected(new, lam, gap, 1e-6, 1e-6)  # force and gap of row 0: not new
-    assert impact_detected(new, lam * 0 + np.array([0, 2e-6, 0]), gap, 1e-6, 1e-6)
-    assert not impact_detected(new, np.array([0, 1e-6, 0]), gap, 1e-6, 1e-6)  # strictly >
-    assert impact_detected(new, lam * 0, np.array([0.3, 1e-6, 0.3]), 1e-6, 1e-6)  # g ≤ gap
-    assert not impact_detected(np.zeros(0, dtype=np.int64), lam, gap, 1e-6, 1e-6)
-    assert impact_detected(np.array([2, 0], dtype=np.int64), lam, gap, 1e-6, 1e-6)
+    lam, gap, dgap = np.array([5.0, 0.0, 0.0]), np.array([-1.0, 0.3, 0.3]), np.zeros(3)
+
+    def hit(new, lam, gap, dgap=dgap):
+        return impact_detected(new, lam, gap, dgap, 1e-6, 1e-6, 1e-3)
+
+    assert not hit(new, lam, gap)  # force and gap of row 0: not new
+    assert hit(new, lam * 0 + np.array([0, 2e-6, 0]), gap)
+    assert not hit(new, np.array([0, 1e-6, 0]), gap)  # strictly >
+    assert hit(new, lam * 0, np.array([0.3, 1e-6, 0.3]))  # g ≤ gap, at rest
+    assert hit(new, lam * 0, np.array([0.3, 0.0, 0.3]), np.array([0, 0.2, 0]))  # bounced off
+    assert hit(new, lam * 0, np.array([0.3, 0.0, 0.3]), np.array([0, -1e-3, 0]))  # ġ ≥ −v
+    # on the boundary, still approaching and no λ yet: t₀⁻, the percussion comes at the next step
+    assert not hit(new, lam * 0, np.array([0.3, 0.0, 0.3]), np.array([0, -0.08, 0]))
+    assert hit(new, np.array([0, 3.0, 0]), np.array([0.3, 0.0, 0.3]), np.array([0, -0.08, 0]))
+    assert not hit(np.zeros(0, dtype=np.int64), lam, gap)
+    assert hit(np.array([2, 0], dtype=np.int64), lam, gap)
 
 
 def _targets(mode, active, t, t0=0.0, t1=0.0, lam0=None, removed=(), C_2=math.nan):

@@ -27,7 +27,7 @@ from flexjoint_tools.cli import main
 from flexjoint_tools.metrics import RunArrays, run_metrics
 from flexjoint_tools.report import summarize
 from flexjoint_tools.run_arrays import read_run_arrays
-from flexjoint_tools.sweep import expand, load_spec, run_sweep
+from flexjoint_tools.sweep import WarmKernels, batch_size, expand, load_spec, run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE = ROOT / "config" / "paper.yaml"
@@ -182,6 +182,36 @@ def test_local_and_distributed_tables_equal_the_single_runs(local_table, spec_pa
     assert summary["status"] == {"ok": 6, "timeout": 0, "failed": 0, "error": 2, "lost": 0}
     assert summary["worst"][0]["status"] == "error" and summary["best"][0]["status"] == "ok"
     assert (out / "plots.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_the_plugin_quiets_the_workers_for_the_sweep_and_gives_them_back(scheduler):
+    """On the real workers: while registered, the profiler is paused and the monitors run each
+    second; the sweep unregisters it at the end (another's cluster), which restores both."""
+    from dask.distributed import Client
+
+    from flexjoint_tools.sweep import PROFILER_CALLBACKS, SLOW_CALLBACKS, SLOW_MONITOR_MS
+
+    def _callbacks(dask_worker) -> dict:  # (nested: sent by value, the workers lack this file)
+        cbs = dask_worker.periodic_callbacks
+        return {k: (pc.is_running(), pc.callback_time) for k, pc in cbs.items()}
+
+    with Client(scheduler, timeout=30) as client:
+        before = client.run(_callbacks)
+        assert all(cb[k][0] for cb in before.values() for k in PROFILER_CALLBACKS)
+        client.register_plugin(WarmKernels())
+        during = client.run(_callbacks)
+        client.unregister_worker_plugin(WarmKernels.name)
+        after = client.run(_callbacks)
+    for w, cb in during.items():
+        assert not any(cb[k][0] for k in PROFILER_CALLBACKS), cb
+        assert all(cb[k][1] == max(before[w][k][1], SLOW_MONITOR_MS) for k in SLOW_CALLBACKS)
+    assert after == before
+
+
+def test_batches_share_the_scheduler_work_and_keep_every_worker_busy() -> None:
+    assert batch_size(200, 1) == 8 and batch_size(200, 2) == 8  # at most MAX_BATCH runs
+    assert batch_size(16, 2) == 2  # 8 tasks, 4 a worker
+    assert batch_size(8, 2) == 1 and batch_size(3, 4) == 1 and batch_size(0, 0) == 1
 
 
 def test_one_real_flexjoint_run_gives_the_row(local_table, tmp_path, capsys):

@@ -2,12 +2,14 @@
 by a real WebSocket client (``websockets``) speaking the Foxglove protocol: it advertises the
 bag's topics with their ros2msg schemas, plays the recorded bytes in order with their log
 times once a client subscribes, gives a late subscriber of a latched topic (robot_description)
-its message, and ends with exit status 0; a directory that is no bag is a one-line error, 2.
-No DDS: the bag is written here with BagWriter (robot_description, arm_markers)."""
+its message (during the playback or the linger after it), and ends on SIGINT with exit status
+0; a directory that is no bag is a one-line error, 2. No DDS: the bag is written here with
+BagWriter (robot_description, arm_markers)."""
 
 from __future__ import annotations
 
 import json
+import signal
 import struct
 import subprocess
 import sys
@@ -23,7 +25,7 @@ from flexjoint_common.urdf import arm_urdf
 from flexjoint_control.config import load_control_config
 
 ROOT = Path(__file__).resolve().parents[1]
-N = 30  # arrays, 20 ms apart: 0.6 s of bag, 0.06 s at --rate 10
+N = 30  # arrays, 20 ms apart: 0.6 s of bag
 
 
 def _bag(path: Path) -> tuple[bytes, list[tuple[int, bytes]]]:
@@ -57,7 +59,8 @@ def test_view_serves_a_bag_to_a_websocket_client(tmp_path: Path) -> None:
 
     urdf, arrays = _bag(tmp_path / "bag")
     assert BagReader(tmp_path / "bag").complete
-    proc = _view(str(tmp_path / "bag"), "--port", "0", "--rate", "10")
+    # the linger keeps the server up (answering the late subscriber) however slow the machine
+    proc = _view(str(tmp_path / "bag"), "--port", "0", "--rate", "2", "--linger", "60")
     try:
         line = proc.stdout.readline()
         assert "ws://127.0.0.1:" in line, line + proc.stderr.read()
@@ -96,6 +99,7 @@ def test_view_serves_a_bag_to_a_websocket_client(tmp_path: Path) -> None:
                         {"id": 2, "channelId": advertised["/robot_description"]["id"]}]}))
         assert got[1] == arrays  # every array, in order, the recorded bytes and log times
         assert got[2] == [(1_000_000_000, urdf)]
+        proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:

@@ -131,7 +131,8 @@ def run_samples(
     (seg_kind, seg_blended, seg_S, seg_released, seg_remaining, seg_blend_end, seg_depth,
      seg_frame, seg_blend) = segment  # fmt: skip
     lam_mode, active, nu_p, lam_t0, lam_t1, lam0, removed, C_2 = forces
-    t_guard, new, settle, impact_force, impact_gap, settle_gap, settle_velocity = guards
+    (t_guard, new, settle, impact_force, impact_gap, impact_velocity, settle_gap,
+     settle_velocity) = guards  # fmt: skip
     (t_a, q_a, dq_a, th_a, dth_a, U_a, Uc_a, V_a, gap_a, dgap_a, lam_a, lamd_a, pd_a, pnc_a,
      phase_a, stamp_a, tau_a, wrench_a) = rows  # fmt: skip
     m = lam_a.shape[1]
@@ -152,7 +153,8 @@ def run_samples(
         # -- guards of the phase machine: Python takes the sample if one may fire --------------
         if t >= t_guard:
             return k, GUARD, held, saturated
-        if new.shape[0] and impact_detected(new, lam_k, gap_k, impact_force, impact_gap):
+        if new.shape[0] and impact_detected(new, lam_k, gap_k, dgap_a[k], impact_force,
+                                            impact_gap, impact_velocity):  # fmt: skip
             return k, GUARD, held, saturated
         if settle.shape[0] and settled(settle, gap_k, dgap_a[k], lam_k, settle_gap,
                                        settle_velocity, impact_force):  # fmt: skip

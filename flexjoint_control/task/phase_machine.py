@@ -7,7 +7,8 @@ from           guard                                                   to
 =============  ======================================================  =====================
 free/constr.   t ≥ τ₀ of the next increase (10)                        approach
 free/constr.   t ≥ t_d − ramp of the next decrease (18)                detach (force ramp)
-approach       first impact t₀ on a new constraint (λ > 0 or gap ≈ 0)  impact
+approach       first impact t₀ on a new constraint (λ > 0, or gap ≈ 0  impact
+               with ġ ≈ 0 or away: the percussion applied)
 impact         t_f: all of B' at gap ≈ 0, ġ ≈ 0, λ > 0 within a band,  constrained (NOTES 9)
                for a dwell that starts after the last percussion
 approach/imp.  t ≥ τ₀ + transition_timeout (Prop. 1 (a): I_k bounded)  fallback (below)
@@ -127,12 +128,17 @@ def lambda_targets(
 
 @njit
 def impact_detected(
-    new: NDArray[np.int64], lambda_: Array, gap: Array, impact_force: float, impact_gap: float
-) -> bool:
-    """The first impact t₀ on a new constraint: λ_i > impact_force or g_i ≤ impact_gap."""
+    new: NDArray[np.int64], lambda_: Array, gap: Array, dgap: Array, impact_force: float,
+    impact_gap: float, impact_velocity: float,
+) -> bool:  # fmt: skip
+    """The first impact t₀ on a new constraint: λ_i > impact_force, or g_i ≤ impact_gap with
+    ġ_i ≥ −impact_velocity. A sample on the boundary that still approaches it (ġ_i below
+    −impact_velocity, no λ yet: Moreau–Jean applies the percussion at the next step, a real arm's
+    contact is still being loaded) is t₀⁻: the transition law evaluated there on the approach
+    velocity would make V and U jump for one sample."""
     for a in range(new.shape[0]):
         i = new[a]
-        if lambda_[i] > impact_force or gap[i] <= impact_gap:
+        if lambda_[i] > impact_force or (gap[i] <= impact_gap and dgap[i] >= -impact_velocity):
             return True
     return False
 
@@ -350,8 +356,8 @@ class PhaseMachine:
             return False
         if self.phase is Phase.APPROACH:
             seg = self._seg
-            if impact_detected(_indices(seg.new), sample.lambda_, sample.gap,
-                               det.impact_force, det.impact_gap):  # fmt: skip
+            if impact_detected(_indices(seg.new), sample.lambda_, sample.gap, sample.dgap,
+                               det.impact_force, det.impact_gap, det.impact_velocity):  # fmt: skip
                 self.cycles[-1].t_0 = t
                 self._seg = replace(seg, kind="impact")
                 self._enter(Phase.IMPACT, t, self.active)
@@ -614,8 +620,8 @@ class PhaseMachine:
             law, _indices(self.active if law is Law.CONSTRAINED else ()), seg.numeric(plan),
             LambdaArgs(lam_mode, _indices(self.active), self.nu_p, lam_t0, lam_t1, lam0, removed,
                        self.C_2_or_nan),
-            Guards(t_guard, new, settle, det.impact_force, det.impact_gap, det.settle_gap,
-                   det.settle_velocity),
+            Guards(t_guard, new, settle, det.impact_force, det.impact_gap, det.impact_velocity,
+                   det.settle_gap, det.settle_velocity),
             PHASE_INDEX[phase],
         )  # fmt: skip
 
@@ -642,6 +648,7 @@ class Guards(NamedTuple):
     settle: IntArray  # impact: the set to settle (:func:`settled`)
     impact_force: float
     impact_gap: float
+    impact_velocity: float
     settle_gap: float
     settle_velocity: float
 
