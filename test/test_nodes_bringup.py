@@ -117,7 +117,10 @@ def check_bag(res: BringupResult, mode: str) -> dict[str, Any]:
             n = int(np.count_nonzero((st > t0) & (st <= t1)))
             assert n == published, (topic, t0, t1, n, published)
         checked += published
-    assert checked > 0.5 * len(stamps)
+    # not vacuous: one diagnostics period (1 s, config/paper.yaml) of samples at least, at half
+    # the 1 kHz rate or more (a loaded realtime arm skips periods; how many periods a 3 s run
+    # spans depends on its start-up: 1 to 3)
+    assert 0.5 * 1000 <= checked <= len(stamps), (checked, len(stamps))
     mc = reader.arrays("motor_command")
     ctl = _statuses(reader, "controller")
     ctl = [(v, int(v["last_command_stamp_ns"])) for _, v in ctl if v["state"] == "running"]
