@@ -5,7 +5,8 @@ range where every run completes its six rounds) goes through ``run_sweep`` on a 
 1, then 2 worker processes started beforehand (their start-up and the kernels' warm-up are not
 timed: a sweep of hundreds of runs pays them once). The plain compiled loop of
 ``bench/headless_run.py`` (``simulate(cfg, 60)`` in process, configuration loaded) is timed
-before and after. Goals of the sweep issue: 2 workers >= 1.8x the runs per second of 1, and the
+before and after (the mean of 20 runs each, compared with the sweep's mean time per run).
+Goals of the sweep issue: 2 workers >= 1.8x the runs per second of 1, and the
 sweep's time per run on one worker <= 1.15x the loop's. CPU seconds (the workers', and this
 process's: client and scheduler) are printed beside the wall times: on a loaded machine the
 wall figures are noisy (the load average is printed), the CPU ones much less.
@@ -16,7 +17,6 @@ wall figures are noisy (the load average is printed), the CPU ones much less.
 from __future__ import annotations
 
 import argparse
-import logging
 import os
 import statistics
 import tempfile
@@ -31,7 +31,8 @@ GOAL_OVERHEAD = 0.15
 
 
 def _loop_time(duration: float, repeats: int) -> tuple[float, float]:
-    """Median wall and CPU seconds of the plain compiled loop."""
+    """Mean wall and CPU seconds of the plain compiled loop (the mean, as the sweep's time per
+    run is one: this machine's occasional slow runs count in both)."""
     from flexjoint_control.headless.runner import load_run_config, simulate
 
     cfg = load_run_config(ROOT / "config" / "paper.yaml")
@@ -41,7 +42,7 @@ def _loop_time(duration: float, repeats: int) -> tuple[float, float]:
         c0 = time.process_time()
         walls.append(simulate(cfg, duration).wall_time)
         cpus.append(time.process_time() - c0)
-    return statistics.median(walls), statistics.median(cpus)
+    return statistics.fmean(walls), statistics.fmean(cpus)
 
 
 def _cpu(pids: list[int]) -> float:
@@ -53,14 +54,12 @@ def _cpu(pids: list[int]) -> float:
 def _sweep(spec_path: Path, out: Path, workers: int) -> dict[str, float | list[float]]:
     """Wall time of the sweep, CPU seconds of its workers and of this process (the client and
     the LocalCluster's scheduler), the runs' own wall times."""
-    from dask.distributed import Client, LocalCluster
+    from dask.distributed import Client
 
-    from flexjoint_tools.sweep import WarmKernels, load_spec, run_sweep
+    from flexjoint_tools.sweep import WarmKernels, load_spec, local_cluster, run_sweep
 
     spec = load_spec(spec_path)
-    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                      host="127.0.0.1", dashboard_address=None, silence_logs=logging.ERROR,
-                      scheduler_kwargs={"dashboard_address": "127.0.0.1:0"}) as cluster:
+    with local_cluster(workers) as cluster:  # the one `flexjoint sweep` starts
         # warm the workers before the clock starts (run_sweep registers the plugin again: fast)
         with Client(cluster) as client:
             client.register_plugin(WarmKernels())
@@ -81,7 +80,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=200)
     ap.add_argument("--duration", type=float, default=60.0)
-    ap.add_argument("--repeats", type=int, default=5, help="of the plain loop")
+    ap.add_argument("--repeats", type=int, default=20, help="of the plain loop, before and after")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         spec = Path(tmp) / "bench.yaml"
@@ -97,13 +96,13 @@ def main() -> None:
         loop_before = _loop_time(args.duration, args.repeats)
         results = {w: _sweep(spec, Path(tmp) / f"w{w}", w) for w in (1, 2)}
         loop_after = _loop_time(args.duration, args.repeats)
-    loop = min(loop_before[0], loop_after[0])
-    loop_cpu = min(loop_before[1], loop_after[1])
+    loop = (loop_before[0] + loop_after[0]) / 2
+    loop_cpu = (loop_before[1] + loop_after[1]) / 2
     n = args.runs
     print(f"sweep of {n} runs of {args.duration:g} s (paper task, no bags), load average "
           f"{load0:.2f} -> {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores (shared: noisy)")
     print(f"  plain compiled loop (bench/headless_run.py's): {loop_before[0]:.3f} s before, "
-          f"{loop_after[0]:.3f} s after (median of {args.repeats}); CPU {loop_cpu:.3f} s")
+          f"{loop_after[0]:.3f} s after (mean of {args.repeats} each); CPU {loop_cpu:.3f} s")
     rate = {}
     for w, r in results.items():
         rate[w] = n / r["wall"]

@@ -103,11 +103,21 @@ class RunArrays:
             period,
         )
 
+    def _last_transition(self) -> NDArray[np.intp]:
+        """Per sample, 1 + the index of the last transition at or before it (0: none yet)."""
+        stamps = np.array([tr.t for tr in self.transitions], dtype=float)
+        return np.searchsorted(stamps, self.t + 1e-12, side="right")
+
     def phase_at(self) -> NDArray[np.str_]:
         """Phase label per sample: that of the last transition at or before it (free first)."""
         labels = np.array(["free", *(tr.phase for tr in self.transitions)], dtype=np.str_)
-        stamps = np.array([tr.t for tr in self.transitions], dtype=float)
-        return labels[np.searchsorted(stamps, self.t + 1e-12, side="right")]
+        return labels[self._last_transition()]
+
+    def phase_codes(self) -> NDArray[np.int8]:
+        """:meth:`phase_at` as indices in PHASE_KINDS (−1: another phase name); ~10x faster."""
+        kinds = {k: i for i, k in enumerate(PHASE_KINDS)}
+        codes = np.array([0, *(kinds.get(tr.phase, -1) for tr in self.transitions)], np.int8)
+        return codes[self._last_transition()]
 
 
 def rounds(ra: RunArrays) -> list[tuple[float, float]]:
@@ -250,10 +260,10 @@ def saturations(ra: RunArrays) -> int:
     return int((known & ~_all_columns(cmd == applied)).sum())
 
 
-def lambda_settled(ra: RunArrays, sel: Array, phases: Array, nu_p: Array) -> dict[str, Any]:
-    """λ on settled constrained phases (the last 80 % of each), relative to ν_p."""
+def lambda_settled(ra: RunArrays, con: NDArray[np.bool_], nu_p: Array) -> dict[str, Any]:
+    """λ on settled constrained phases (the last 80 % of each run of samples selected by
+    ``con``, the constrained ones), relative to ν_p."""
     out: dict[str, Any] = {}
-    con = sel & (phases == "constrained")
     idx = np.flatnonzero(con)
     if idx.size == 0:
         return out
@@ -291,15 +301,16 @@ def run_metrics(ra: RunArrays, nu_p: Array | None) -> dict[str, float | int]:
 
     NaN where a metric has no sample (e.g. no free phase after the first round, no settled
     constrained phase)."""
-    phases = ra.phase_at()
+    phases = ra.phase_codes()
     err = tip_error(ra)
     T = ra.period if ra.period and ra.period > 0 else 0.0
     out: dict[str, float | int] = {}
-    late = error_stats(err, (phases == "free") & (ra.t >= T - 1e-9))
+    late = error_stats(err, (phases == PHASE_KINDS.index("free")) & (ra.t >= T - 1e-9))
     out["tip_error_free_max"] = late["max"] if late else math.nan
     out["tip_error_free_rms"] = late["rms"] if late else math.nan
     all_ = np.ones(len(ra.t), dtype=bool)
-    lam = lambda_settled(ra, all_, phases, nu_p) if nu_p is not None else {}
+    con = phases == PHASE_KINDS.index("constrained")
+    lam = lambda_settled(ra, con, nu_p) if nu_p is not None else {}
     per = {n: lam[n]["max_rel_error"] if n in lam else math.nan for n in ra.constraint_names}
     out["lambda_error_max"] = max((v for v in per.values() if not math.isnan(v)),
                                   default=math.nan)  # fmt: skip

@@ -57,7 +57,7 @@ def summarize(ra: RunArrays, nu_p: Array | None = None) -> dict[str, Any]:
                 tip_err[kind] = stats
         entry["tip_error"] = tip_err
         if nu_p is not None:
-            entry["lambda_vs_nu_p"] = lambda_settled(ra, sel, phases, nu_p)
+            entry["lambda_vs_nu_p"] = lambda_settled(ra, sel & (phases == "constrained"), nu_p)
         entry["finite"] = non_finite(ra, sel) == 0
         entry["complete"] = bool(ra.period is not None and b - a >= ra.period - slack)
         entry["phases"] = sorted(set(phases[sel].tolist()))

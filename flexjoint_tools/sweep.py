@@ -62,6 +62,7 @@ __all__ = [
     "execute_batch",
     "expand",
     "load_spec",
+    "local_cluster",
     "run",
     "run_sweep",
 ]
@@ -74,6 +75,11 @@ INT_FAMILIES = ("impacts", "rounds_completed", "saturations", "non_finite")
 PLOTTED = ("lambda_error_max", "penetration_max", "rounds_completed")
 CHECKPOINT_PERIOD = 2.0  # s between rewrites of the table while the sweep runs
 MAX_BATCH = 8  # runs per Dask task at most (:func:`batch_size`)
+#: what Dask's nanny sets in a worker's environment and the LocalCluster of a sweep leaves out:
+#: a fixed trim threshold also fixes glibc's mmap threshold at 128 KiB, so every array of a
+#: run's samples (60 000 x 8 bytes) is mmapped, faulted in and unmapped: the metrics took 2.4x
+#: their time (8.7 against 3.6 ms a run)
+GLIBC_TUNING = ("MALLOC_TRIM_THRESHOLD_",)
 BATCHES_PER_WORKER = 4  # Dask tasks per worker at least, when there are runs enough
 #: a row's status: finished ok; finished with a t_f forced at the bound on I_k (the run's
 #: ``timeout``); stopped by itself (``stuck``, a non-finite command: the row's ``error``);
@@ -550,12 +556,10 @@ class SweepOutcome:
 def _client(scheduler: str | None, workers: int | None):
     """A Dask client: of the cluster at ``scheduler``, or of a new LocalCluster of processes."""
     try:
-        from dask.distributed import Client, LocalCluster
+        from dask.distributed import Client
     except ImportError as exc:
         raise ConfigError("", f"Dask distributed is not installed ({exc}); pip install -r "
                           "requirements.txt") from None  # fmt: skip
-    import logging
-
     if scheduler:
         try:
             client = Client(scheduler, timeout=15)
@@ -564,12 +568,25 @@ def _client(scheduler: str | None, workers: int | None):
         if workers:
             client.wait_for_workers(workers, timeout=60)
         return client, None
-    n = workers or len(os.sched_getaffinity(0)) or 1
-    # on localhost only; no dashboard, the scheduler's HTTP routes on a free port (not 8787)
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                           dashboard_address=None, silence_logs=logging.ERROR,
-                           scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})  # fmt: skip
+    cluster = local_cluster(workers or len(os.sched_getaffinity(0)) or 1)
     return Client(cluster), cluster
+
+
+def local_cluster(n: int):
+    """The LocalCluster of a sweep: ``n`` single-threaded worker processes on localhost, no
+    dashboard (the scheduler's HTTP routes on a free port, not 8787), without the nanny's
+    :data:`GLIBC_TUNING`."""
+    import logging
+
+    import dask
+    from dask.distributed import LocalCluster
+
+    env = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ").items()
+           if k not in GLIBC_TUNING}  # fmt: skip
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": env}):
+        return LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                            dashboard_address=None, silence_logs=logging.ERROR,
+                            scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})  # fmt: skip
 
 
 def run_sweep(

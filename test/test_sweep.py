@@ -279,3 +279,43 @@ def test_spec_errors_exit_2_naming_the_key(tmp_path, capsys):
         err = capsys.readouterr().err
         assert key in err and "Traceback" not in err, err
         assert not (tmp_path / f"o{i}").exists()
+
+
+def test_phase_codes_are_the_phase_labels() -> None:
+    """run_metrics' integer phases (phase_codes) name the samples as report's labels do."""
+    from flexjoint_tools.metrics import PHASE_KINDS
+
+    cfg = load_run_config(BASE)
+    res = simulate(cfg, DURATION)
+    hp = HalfPlaneSet.from_params(cfg.control.constraints)
+    ra = RunArrays.from_result(res, hp.names, hp.normals, hp.offsets,
+                               cfg.control.task.circle.period)  # fmt: skip
+    labels, codes = ra.phase_at(), ra.phase_codes()
+    assert set(labels.tolist()) == {"free", "approach", "impact", "constrained"}
+    assert np.array_equal(labels, np.asarray(PHASE_KINDS)[codes])
+
+
+def test_the_local_cluster_leaves_glibc_its_dynamic_mmap_threshold() -> None:
+    """The sweep's LocalCluster: the nanny's other settings kept, MALLOC_TRIM_THRESHOLD_ not set
+    (it would fix the mmap threshold and page every run's arrays in and out)."""
+    from dask.distributed import Client
+
+    from flexjoint_tools.sweep import local_cluster
+
+    def env() -> tuple:  # (nested: sent by value)
+        return os.environ.get("MALLOC_TRIM_THRESHOLD_"), os.environ.get("OMP_NUM_THREADS")
+
+    with local_cluster(1) as cluster, Client(cluster) as client:
+        assert list(client.run(env).values()) == [(None, "1")]
+
+
+def test_the_cluster_workers_config_file_unsets_what_the_local_cluster_leaves_out() -> None:
+    """config/dask (README: `DASK_CONFIG=config/dask dask worker ...`) does on a cluster what
+    local_cluster does here: every GLIBC_TUNING key of the nanny's environment set to null."""
+    import dask
+
+    from flexjoint_tools.sweep import GLIBC_TUNING
+
+    cfg = dask.config.collect(paths=[str(ROOT / "config" / "dask")], env={})
+    env = cfg["distributed"]["nanny"]["pre-spawn-environ"]
+    assert {k for k, v in env.items() if v is None} == set(GLIBC_TUNING)
