@@ -317,8 +317,10 @@ def test_missed_deadlines_fault_then_reset_fault_to_waiting(arm, loop):
     first = efforts.index((3.0, -3.0))
     applied = efforts[first:]
     n_applied = applied.index((0.0, 0.0))
-    # the 20th miss still applies U: 20 samples with U (21 if the command was on time)
-    assert n_applied in (20, 21) and set(applied[:n_applied]) == {(3.0, -3.0)}
+    # the 20th miss still applies U: 20 samples with U (21 if the command was on time); fewer
+    # only if a late tick counted skipped periods as misses (they have no sample: an overrun)
+    assert n_applied in (20, 21) or (n_applied < 20 and int(d["overruns"]) > 0), (n_applied, d)
+    assert set(applied[:n_applied]) == {(3.0, -3.0)}
     assert set(applied[n_applied:]) == {(0.0, 0.0)}
     # commands are ignored while the fault is latched
     c.send([1.0, 1.0], c.latest_stamp())
