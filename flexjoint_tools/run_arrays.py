@@ -70,10 +70,11 @@ def read_run_arrays(bag: Path, config: Path | None = None) -> tuple[RunArrays, A
     hp = HalfPlaneSet.from_params(cfg.constraints)
 
     js = reader.arrays(contract.JOINT_STATES)
-    t_ns = js["stamp_ns"]
-    order = np.argsort(t_ns, kind="stable")
-    t_ns = t_ns[order]
-    q = js["position"][order]
+    order = np.argsort(js["stamp_ns"], kind="stable")
+    # one sample per stamp: an arm republishes its sample while it waits for a command (the
+    # simulator in lockstep), and each topic's copy would align to the first one only
+    t_ns, first = np.unique(js["stamp_ns"][order], return_index=True)
+    q = js["position"][order][first]
     n = len(t_ns)
 
     def arm_topic(name: str, field: str, width: int) -> Array:

@@ -129,6 +129,34 @@ def test_foreign_bag_gives_our_report_and_simulation(kind, ours, our_results, tm
     assert first.msg == next(mine.messages(["joint_states"], raw=True)).msg
 
 
+def test_a_republished_sample_counts_once(ours, our_results, tmp_path):
+    """An arm that republishes its sample while it waits for a command (our simulator in
+    lockstep, on a slow start) records each arm topic's first sample twice, same stamp: the
+    report is that of the bag without the copies (no sample left without its motor state)."""
+    reader = BagReader(ours)
+    dst = tmp_path / "republished"
+    dst.mkdir()
+    arm = {"/joint_states", "/motor_states", "/constraint_states", "/contact_wrench"}
+    with open(dst / "recorded.mcap", "wb") as fh:
+        writer = McapWriter(fh, compression=CompressionType.ZSTD)
+        writer.start(profile="ros2", library="republishing arm test")
+        schemas, channels = {}, {}
+        for topic, info in reader.topics.items():
+            if info.type not in schemas:
+                schemas[info.type] = writer.register_schema(
+                    info.type, "ros2msg", msgdefs.schema_text(info.type).encode())
+            channels[topic] = writer.register_channel(topic, "cdr", schemas[info.type])
+        copied: set[str] = set()
+        for seq, m in enumerate(reader.messages(raw=True)):
+            for _ in range(2 if m.topic in arm and m.topic not in copied else 1):
+                writer.add_message(channels[m.topic], m.log_time_ns, m.msg, m.publish_time_ns, seq)
+            copied.add(m.topic)
+        writer.finish()
+    assert BagReader(dst).topics["/joint_states"].count == reader.topics["/joint_states"].count + 1
+    summary, _ = our_results
+    assert _numbers(dst) == summary
+
+
 # ---- refusals: exit status 2, one line, no traceback ---------------------------------------------
 def _missing(tmp: Path, ours: Path) -> Path:
     return tmp / "nowhere"
