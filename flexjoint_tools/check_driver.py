@@ -83,6 +83,7 @@ from __future__ import annotations
 import argparse
 import gc
 import math
+import signal
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -1429,8 +1430,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace, out: Callable[[str], None] = print) -> int:
-    """Run the check (``flexjoint check-driver``); 0 if every check passes, 1 otherwise, 130
-    when interrupted (SIGINT, SIGTERM: from now on, even while rclpy is still being imported)."""
+    """Run the check (``flexjoint check-driver``); 0 if every check passes, 1 otherwise, 128 + N
+    when interrupted by signal N (130 SIGINT, 143 SIGTERM: from now on, even while rclpy is
+    still being imported)."""
     STOP.install()
     for name, value, ok in (
         ("--duration", args.duration, args.duration > 0),
@@ -1501,7 +1503,7 @@ def run(args: argparse.Namespace, out: Callable[[str], None] = print) -> int:
         rclpy.try_shutdown()
     if interrupted:
         out("check-driver: interrupted (the arm latches its fault: brakes on)")
-        return 130
+        return 128 + (STOP.signum or signal.SIGINT)
     for r in results:
         out(r.line())
     failed = [r.name for r in results if not r.passed]

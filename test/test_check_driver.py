@@ -439,3 +439,23 @@ def test_fault_left_without_reset_fails():
     rec.diag.insert(2, DiagMsg(T0 + 1100 * H_NS, _status("running")))  # the ignored command
     assert_fails(cd.check_fault(rec, JOINTS, np.array([200.0, 200.0]), run),
                  "state ['running'] before reset_fault")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_while_waiting_for_the_arm_exits_128_plus_its_number(ros_domain_id, sig):
+    """No arm in this domain: the check waits for it; SIGINT / SIGTERM end it, 130 / 143 (the
+    exit status of bring-up and the nodes, README), with its one line and no traceback."""
+    proc = subprocess.Popen([sys.executable, "-m", "flexjoint_tools.cli", "check-driver"],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env=dict(os.environ))  # fmt: skip
+    try:
+        first = proc.stdout.readline()  # printed once the probe node exists
+        assert first.startswith("check-driver: arm in namespace"), first
+        proc.send_signal(sig)
+        out, _ = proc.communicate(timeout=LIVENESS)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 128 + sig, first + out
+    assert "interrupted" in out and "Traceback" not in out, out
