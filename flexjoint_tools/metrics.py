@@ -18,6 +18,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from flexjoint_common.contract import PHASES
+
 __all__ = [
     "METRIC_FAMILIES",
     "RunArrays",
@@ -37,7 +39,7 @@ __all__ = [
 
 Array = NDArray[np.float64]
 
-PHASE_KINDS = ("free", "approach", "impact", "constrained", "detach")
+PHASE_KINDS = PHASES  # the task phases of the contract, in their order
 
 
 @dataclass(frozen=True, slots=True)
