@@ -54,8 +54,10 @@ def _by_rosbags(src: Path, dst: Path, plugin: StoragePlugin, mode=None,
     return dst
 
 
-def _by_mcap(src: Path, dst: Path, compression: CompressionType) -> Path:
-    """A bare .mcap file (no metadata.yaml) by the mcap package's writer."""
+def _by_mcap(src: Path, dst: Path, compression: CompressionType,
+             twice: frozenset[str] = frozenset()) -> Path:  # fmt: skip
+    """A bare .mcap file (no metadata.yaml) by the mcap package's writer; the first message of
+    each topic in ``twice`` written twice (an arm republishing its sample)."""
     reader = BagReader(src)
     dst.mkdir()
     with open(dst / "recorded.mcap", "wb") as fh:
@@ -67,8 +69,11 @@ def _by_mcap(src: Path, dst: Path, compression: CompressionType) -> Path:
                 schemas[info.type] = writer.register_schema(
                     info.type, "ros2msg", msgdefs.schema_text(info.type).encode())
             channels[topic] = writer.register_channel(topic, "cdr", schemas[info.type])
+        seen: set[str] = set()
         for seq, m in enumerate(reader.messages(raw=True)):
-            writer.add_message(channels[m.topic], m.log_time_ns, m.msg, m.publish_time_ns, seq)
+            for _ in range(2 if m.topic in twice and m.topic not in seen else 1):
+                writer.add_message(channels[m.topic], m.log_time_ns, m.msg, m.publish_time_ns, seq)
+            seen.add(m.topic)
         writer.finish()
     return dst
 
@@ -133,25 +138,9 @@ def test_a_republished_sample_counts_once(ours, our_results, tmp_path):
     """An arm that republishes its sample while it waits for a command (our simulator in
     lockstep, on a slow start) records each arm topic's first sample twice, same stamp: the
     report is that of the bag without the copies (no sample left without its motor state)."""
+    arm = frozenset({"/joint_states", "/motor_states", "/constraint_states", "/contact_wrench"})
+    dst = _by_mcap(ours, tmp_path / "republished", CompressionType.ZSTD, twice=arm)
     reader = BagReader(ours)
-    dst = tmp_path / "republished"
-    dst.mkdir()
-    arm = {"/joint_states", "/motor_states", "/constraint_states", "/contact_wrench"}
-    with open(dst / "recorded.mcap", "wb") as fh:
-        writer = McapWriter(fh, compression=CompressionType.ZSTD)
-        writer.start(profile="ros2", library="republishing arm test")
-        schemas, channels = {}, {}
-        for topic, info in reader.topics.items():
-            if info.type not in schemas:
-                schemas[info.type] = writer.register_schema(
-                    info.type, "ros2msg", msgdefs.schema_text(info.type).encode())
-            channels[topic] = writer.register_channel(topic, "cdr", schemas[info.type])
-        copied: set[str] = set()
-        for seq, m in enumerate(reader.messages(raw=True)):
-            for _ in range(2 if m.topic in arm and m.topic not in copied else 1):
-                writer.add_message(channels[m.topic], m.log_time_ns, m.msg, m.publish_time_ns, seq)
-            copied.add(m.topic)
-        writer.finish()
     assert BagReader(dst).topics["/joint_states"].count == reader.topics["/joint_states"].count + 1
     summary, _ = our_results
     assert _numbers(dst) == summary

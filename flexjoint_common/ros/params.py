@@ -9,9 +9,11 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from flexjoint_common.schema import ConfigError
+from flexjoint_common.config import default_config_path
+from flexjoint_common.schema import ConfigError, read_param_file
 
-__all__ = ["check_ros_types", "merge_params", "nest_params", "non_ros_args", "params_files"]
+__all__ = ["check_ros_types", "file_and_overrides", "merge_params", "nest_params", "non_ros_args",
+           "params_files"]  # fmt: skip
 
 
 def params_files(argv: Sequence[str]) -> list[str]:
@@ -69,6 +71,23 @@ def merge_params(dst: dict[str, Any], src: Mapping[str, Any]) -> dict[str, Any]:
         else:
             dst[key] = value
     return dst
+
+
+def file_and_overrides(
+    config_file: Any, node_name: str, given: Mapping[str, Any]
+) -> dict[str, Any]:
+    """A node's parameters: those of the file ``config_file`` names for ``node_name`` (empty:
+    the shipped default, unless the ``-p`` overrides carry the arm themselves, ``arm.*``), with
+    the overrides ``given`` (flat, dotted names) merged on top."""
+    if not isinstance(config_file, str):
+        raise ConfigError("config_file", f"expected a path string, got {config_file!r}")
+    if config_file:
+        base = read_param_file(config_file, node_name)
+    elif not any(n.startswith("arm.") for n in given):
+        base = read_param_file(default_config_path(), node_name)
+    else:
+        base = {}
+    return merge_params(base, nest_params(given))
 
 
 def check_ros_types(params: Mapping[str, Any], prefix: str) -> None:

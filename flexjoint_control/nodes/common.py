@@ -28,19 +28,14 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
 from flexjoint_common import contract
-from flexjoint_common.config import build_sections, default_config_path
+from flexjoint_common.config import build_sections
 from flexjoint_common.ros.events import drop_event_handlers
 from flexjoint_common.ros.io import JointStateDecoder, JointStateFields
 from flexjoint_common.ros.params import (
     check_ros_types as _check_ros_types,
 )
 from flexjoint_common.ros.params import (
-    merge_params as _merge,
-)
-from flexjoint_common.ros.params import (
-    nest_params as _nest,
-)
-from flexjoint_common.ros.params import (
+    file_and_overrides,
     non_ros_args,
     params_files,
 )
@@ -167,16 +162,7 @@ def configure(
     }
     known = {p.name for p in node_params}
     node_values = {k: given.pop(k) for k in list(given) if k in known}
-    config_file = node_values.get("config_file", "")
-    if not isinstance(config_file, str):
-        raise ConfigError("config_file", f"expected a path string, got {config_file!r}")
-    if config_file:
-        base = read_param_file(config_file, node_name)
-    elif not any(n.startswith("arm.") for n in given):
-        base = read_param_file(default_config_path(), node_name)
-    else:
-        base = {}
-    params = _merge(base, _nest(given))
+    params = file_and_overrides(node_values.get("config_file", ""), node_name, given)
     cfg = ControlConfig(**build_sections(params, CONTROL_SECTIONS))
     cfg.validate()
     TaskPlan.from_config(cfg)  # the task is feasible (ConfigError naming the key otherwise)

@@ -34,7 +34,6 @@ from flexjoint_common import contract
 from flexjoint_common.config import (
     ConstraintSetParams,
     build_sections,
-    default_config_path,
 )
 from flexjoint_common.ros.io import (
     DiagnosticsMessage,
@@ -46,16 +45,11 @@ from flexjoint_common.ros.params import (
     check_ros_types as _check_ros_types,
 )
 from flexjoint_common.ros.params import (
-    merge_params as _merge,
-)
-from flexjoint_common.ros.params import (
-    nest_params as _nest,
+    file_and_overrides,
+    params_files,
 )
 from flexjoint_common.ros.params import (
     non_ros_args as _non_ros_args,
-)
-from flexjoint_common.ros.params import (
-    params_files,
 )
 from flexjoint_common.ros.signals import STOP, init_ros
 from flexjoint_common.ros.throttled_log import ThrottledLog
@@ -234,15 +228,7 @@ class SimulatorNode(Node):
         }
         node_values = {k: given.pop(k) for k in _NODE_PARAMS if k in given}
         config_file = node_values.get("config_file", "")
-        if not isinstance(config_file, str):
-            raise ConfigError("config_file", f"expected a path string, got {config_file!r}")
-        if config_file:
-            base = read_param_file(config_file, NODE_NAME)
-        elif not any(n.startswith("arm.") for n in given):
-            base = read_param_file(default_config_path(), NODE_NAME)
-        else:
-            base = {}
-        params = _merge(base, _nest(given))
+        params = file_and_overrides(config_file, NODE_NAME, given)
         cfg = SimConfig(**build_sections(params, SIM_SECTIONS))
         if not cfg.sensor.ideal:
             self.get_logger().warning(
