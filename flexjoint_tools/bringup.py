@@ -58,6 +58,7 @@ MODULES = {  # the executables bring-up starts (a launch file's ``exec``) -> the
 LAUNCH_FILES = {"sim": "paper.launch.xml", "external": "control.launch.xml"}  # by --arm
 READY_TIMEOUT = 60.0  # s for the supervisor to be ready (Python + rclpy start-up, loaded CI)
 START_TIMEOUT = 60.0  # s default for the task to start (an arm sample and a ready controller)
+QOS_MISMATCH = "never matches"  # what a node logs of an endpoint (flexjoint_common.ros.qos_match)
 EXIT_OK = 0
 EXIT_FAILED = 1  # anything else: a node needed SIGTERM/SIGKILL, the bag was not finalized, ...
 EXIT_CONFIG = 2
@@ -471,6 +472,9 @@ def _watch(launcher: _Launcher, sup: Child, stop: StopSignals, timeout: float,
             elif now > start_deadline:
                 what = ("no controller became ready" if "first arm sample" in log
                         else "the arm never published")  # fmt: skip
+                if QOS_MISMATCH in log:
+                    what += ("; the QoS of its topics never matches the recorder's: see "
+                             f"{launcher.log_dir / 'supervisor.log'}")  # fmt: skip
                 return EXIT_START_TIMEOUT, (f"start timeout: the task did not start within "
                                             f"{start_timeout:g} s ({what})")  # fmt: skip
         time.sleep(0.05)

@@ -261,6 +261,52 @@ def test_controller_alone_against_separately_started_arm(ros_domain_id, tmp_path
     assert final["tasks"] == 2 and final["resets"] >= 1
 
 
+def test_an_arm_whose_qos_never_matches_is_named(ros_domain_id, tmp_path):
+    """A driver publishing best-effort (the sensor-data profile) against this reliable
+    controller: its states never arrive, and the controller's log says which endpoints and why
+    (no QoS event handlers: the graph API), each once. The commands do match (a reliable writer
+    serves a best-effort reader)."""
+    sim_log, ctl_log = tmp_path / "sim.log", tmp_path / "ctl.log"
+    sim = _start("flexjoint_sim.nodes.simulator", "qos_reliability:=best_effort", log=sim_log)
+    ctl = _start("flexjoint_control.nodes.controller", log=ctl_log)
+    try:
+        deadline = time.monotonic() + LIVENESS
+        while ctl_log.read_text().count("never matches") < 3:  # the 3 state topics
+            assert time.monotonic() < deadline and ctl.poll() is None, ctl_log.read_text()
+            time.sleep(0.2)
+        time.sleep(4.5)  # two more checks: nothing said twice
+    finally:
+        out = _stop(ctl, ctl_log)
+        _stop(sim, sim_log)
+    lines = [ln for ln in out.splitlines() if "never matches" in ln]
+    assert len(lines) == 3, lines
+    for topic in ("/joint_states", "/motor_states", "/constraint_states"):
+        (line,) = [ln for ln in lines if f"{topic}: the publisher of /simulator" in ln]
+        assert "reliability best_effort offered, reliable requested" in line, line
+        assert "qos_reliability" in line
+    assert "ready: the arm is matched" in out  # motor_command: reliable to best-effort matches
+    final = json.loads(out.rsplit("controller: final ", 1)[1].splitlines()[0])
+    assert final["samples"] == 0
+
+
+def test_qos_incompatibility_rules() -> None:
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    from flexjoint_common.ros.qos_match import incompatibility
+
+    def q(rel, dur=DurabilityPolicy.VOLATILE):
+        return QoSProfile(depth=1, reliability=rel, durability=dur)
+
+    R, B = ReliabilityPolicy.RELIABLE, ReliabilityPolicy.BEST_EFFORT
+    assert incompatibility(q(R), q(R)) == incompatibility(q(R), q(B)) == ""
+    assert incompatibility(q(B), q(B)) == ""
+    assert incompatibility(q(B), q(R)) == "reliability best_effort offered, reliable requested"
+    latched = q(R, DurabilityPolicy.TRANSIENT_LOCAL)
+    assert incompatibility(latched, q(R)) == ""
+    assert incompatibility(q(R), latched) == (
+        "durability volatile offered, transient_local requested")
+
+
 # --- configuration errors (no DDS needed) ---------------------------------------------------------
 NODES = ("flexjoint_control.nodes.controller", "flexjoint_control.nodes.supervisor")
 

@@ -126,6 +126,28 @@ def test_an_arm_that_never_publishes_is_a_start_timeout(tmp_path, ros_domain_id)
     _finalized(tmp_path / "b")
 
 
+def test_an_arm_whose_qos_never_matches_is_a_start_timeout_that_says_so(tmp_path, ros_domain_id):
+    """A driver publishing best-effort against the reliable graph (the sensor-data profile of
+    much hardware): the recorder names the endpoints, bring-up's message points to them."""
+    arm = subprocess.Popen(
+        [sys.executable, "-m", "flexjoint_sim.nodes.simulator", "--ros-args", "--params-file",
+         str(PAPER), "-p", "qos_reliability:=best_effort"],
+        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    try:
+        proc, lines, pids = _bringup(tmp_path, "--arm", "external", "--start-timeout", "4",
+                                     "--duration", "5")  # fmt: skip
+        out = _ended(proc, lines, pids, 5)
+    finally:
+        arm.send_signal(signal.SIGINT)
+        arm.wait(timeout=EXIT_TIMEOUT)
+    assert "the QoS of its topics never matches the recorder's" in out, out
+    log = (tmp_path / "b.log" / "supervisor.log").read_text()
+    assert "/joint_states: the publisher of /simulator never matches" in log, log
+    assert "reliability best_effort offered, reliable requested" in log, log
+    _finalized(tmp_path / "b")
+
+
 def test_a_node_killed_during_the_run_is_reported_and_the_others_stopped(
     tmp_path, ros_domain_id
 ):

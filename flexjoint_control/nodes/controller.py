@@ -33,6 +33,7 @@ from flexjoint_common.ros.io import (
     task_phase_from_msg,
     task_phase_qos,
 )
+from flexjoint_common.ros.qos_match import MismatchReport
 from flexjoint_common.ros.throttled_log import ThrottledLog
 from flexjoint_common.sample import Sample
 from flexjoint_control.law.controllers import LAWS
@@ -166,6 +167,13 @@ class ControllerNode(Node):
                                  task_phase_qos())  # fmt: skip
         self.create_subscription(DiagnosticArray, contract.DIAGNOSTICS, self._on_diagnostics,
                                  contract_qos(self.settings[contract.QOS_RELIABILITY_PARAM]))
+        # an arm whose QoS never matches ours stays silent: say which (no QoS event handlers)
+        self._qos_report = MismatchReport(
+            [(t, state_qos, False) for t in (contract.JOINT_STATES, contract.MOTOR_STATES,
+                                             contract.CONSTRAINT_STATES)]
+            + [(contract.MOTOR_COMMAND, qos, True)],
+            self.get_logger().warn,
+        )  # fmt: skip
         self._diag_period_ns = round(self.settings["diagnostics_period"] * NS)
         self._stale_ns = round(self.settings["stale_timeout"] * NS)
         self._restart_gap_ns = round(self.settings["restart_gap"] * NS)
@@ -437,6 +445,8 @@ class ControllerNode(Node):
             self.get_logger().warn(f"warm-up of the control law failed: {exc}")
 
     def _tick(self, now: int) -> bool:
+        if not self._armed or not self._last_sample_wall:  # waiting for the arm
+            self._qos_report.check(self, now)
         if not self._armed and now >= self._ready_at and self._pub_cmd.get_subscription_count():
             self._armed = True  # the arm's motor_command subscription is matched: ready
             self.get_logger().info("ready: the arm is matched")

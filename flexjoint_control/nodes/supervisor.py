@@ -43,6 +43,7 @@ from flexjoint_common.ros.io import (
     task_phase_cdr,
     task_phase_qos,
 )
+from flexjoint_common.ros.qos_match import MismatchReport
 from flexjoint_common.ros.signals import STOP
 from flexjoint_common.ros.throttled_log import ThrottledLog
 from flexjoint_common.schema import ConfigError
@@ -243,6 +244,7 @@ class SupervisorNode(Node):
         )
         depth = s["recorder_depth"]
         self._subs: dict[str, Any] = {}
+        arm_qos = []
         for topic, type_name in _RECORDED.items():
             if topic in _LATCHED:
                 rqos = task_phase_qos()
@@ -256,6 +258,10 @@ class SupervisorNode(Node):
                 _MSG_TYPES[type_name], topic, self._recorder(topic, type_name), rqos, raw=True,
                 event_callbacks=sub_events(message_lost=self._lost_cb(topic)),
             )
+            if topic in contract.ARM_TOPICS:
+                arm_qos.append((topic, rqos, False))
+        # an arm whose QoS never matches the recorder's stays silent: say which (ros.qos_match)
+        self._qos_report = MismatchReport(arm_qos, self.get_logger().warn)
         # message-lost events polled in _tick, never armed in the events executor (ros.events)
         self._lost_events = EventPoller(self, self._subs.values())
         self._next_lost_poll = 0
@@ -612,6 +618,8 @@ class SupervisorNode(Node):
         if now >= self._next_lost_poll:  # -> _lost_cb
             self._next_lost_poll = now + _LOST_POLL_NS
             self._lost_events.poll()
+        if self._origin_ns is None and self._latest is None:  # waiting for the arm
+            self._qos_report.check(self, now)
         if self._origin_ns is None and self._latest is not None and self._can_start():
             self._start(self._latest)
         if self._reset_client is not None and self._arm_state == contract.FAULT:
