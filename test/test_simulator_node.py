@@ -303,8 +303,11 @@ def test_missed_deadlines_fault_then_reset_fault_to_waiting(arm, loop):
     wait_connected(c)
     c.send([3.0, -3.0], c.latest_stamp())  # one command, then silence
     d = c.status(lambda d: d["state"] == "fault", "fault")
-    assert int(d["commands_missed"]) == 20 and int(d["consecutive_missed"]) == 20
-    assert "20 consecutive" in d["fault_reason"]
+    # 20 misses; more only if the last tick was late and counted its skipped periods (overrun)
+    missed = int(d["commands_missed"])
+    assert missed == int(d["consecutive_missed"]), d
+    assert missed == 20 or (missed > 20 and int(d["overruns"]) > 0), d
+    assert f"{missed} consecutive" in d["fault_reason"], d
 
     # U applied until the fault, brakes (effort 0) from the step after it
     def braked_after_running() -> bool:
