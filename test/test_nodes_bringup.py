@@ -241,7 +241,10 @@ def _values(reader: BagReader) -> dict[str, np.ndarray]:
         for field in ("position", "velocity", "effort"):
             out[f"{topic}.{field}"] = a[field][first]
         out[f"{topic}.stamp"] = a["stamp_ns"][first]
-    out["lyapunov"] = reader.arrays("lyapunov")["data"]
+    # V goes out with each command, a resent one too (below): one per command stamp
+    ly, mc = reader.arrays("lyapunov")["data"], reader.arrays("motor_command")["stamp_ns"]
+    _, first = np.unique(mc[: len(ly)], return_index=True)
+    out["lyapunov"] = ly[first]
     out["ee_reference"] = reader.arrays("ee_reference")["point"]
     out["ee_nominal"] = reader.arrays("ee_nominal")["point"]
     return out
@@ -252,11 +255,17 @@ def test_lockstep_bringup_is_deterministic_and_equals_the_headless_loop(tmp_path
     runs = [_run(tmp_path, f"lock{i}", "lockstep", duration) for i in range(2)]
     checked = [check_bag(r, "lockstep") for r in runs]
     n = round(duration * 1e9 / H_NS) + 1
-    for c in checked:  # starts exactly at sample 0 (the arm waits for its controller)
+    for r, c in zip(runs, checked, strict=True):  # from sample 0 (the arm waits for its controller)
         st = c["js"]["stamp_ns"]
         assert np.array_equal(np.unique(st), np.arange(n) * H_NS)
         assert set(st[: len(st) - n + 1].tolist()) == {0}  # re-publications of sample 0 only
-        assert np.array_equal(c["mc"]["stamp_ns"], np.arange(n) * H_NS)  # one per sample
+        # one command per sample; a sample re-published after its answer went out (the arm
+        # waiting for its first command) gets the same answer again (controller: resent)
+        mst = c["mc"]["stamp_ns"]
+        assert np.array_equal(np.unique(mst), np.arange(n) * H_NS)
+        resent = np.flatnonzero(np.diff(mst) == 0) + 1
+        assert all(np.array_equal(c["mc"]["effort"][i], c["mc"]["effort"][i - 1]) for i in resent)
+        assert len(mst) - n == len(resent) == int(r.controller_final.get("commands_resent", 0))
     # flexjoint snapshot draws an instant of the recorded markers (the links' blue is there)
     import matplotlib.image
 

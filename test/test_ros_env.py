@@ -34,3 +34,20 @@ def test_init_ros_applies_them_before_rclpy_starts() -> None:
     out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
                          text=True, check=True, timeout=60)  # fmt: skip
     assert out.stdout.strip() == "SYNCHRONOUS"
+
+
+def test_a_teardown_that_hangs_with_the_gil_held_still_ends_the_process() -> None:
+    """bound_teardown: a C call that never returns and holds the GIL (libc's sleep through
+    ctypes.PyDLL, as a deadlocked middleware teardown) cannot keep the process alive past the
+    grace; its stack is written to stderr, the exit status is 1."""
+    import time
+
+    code = ("from flexjoint_common.ros.signals import bound_teardown\n"
+            "import ctypes\n"
+            "bound_teardown(0.5)\n"
+            "ctypes.PyDLL(None).sleep(60)\n")  # fmt: skip
+    t0 = time.monotonic()
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=30)  # fmt: skip
+    assert proc.returncode == 1, proc.stderr
+    assert time.monotonic() - t0 < 30 and "Timeout" in proc.stderr, proc.stderr

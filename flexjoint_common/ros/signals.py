@@ -14,11 +14,17 @@ point of its construction on (the recorder's bag) calls :meth:`StopRequest.defer
 from __future__ import annotations
 
 import contextlib
+import faulthandler
 import signal
 from collections.abc import Iterator, Sequence
 from types import FrameType
 
-__all__ = ["STOP", "StopRequest", "init_ros"]
+__all__ = ["STOP", "TEARDOWN_GRACE", "StopRequest", "bound_teardown", "init_ros"]
+
+#: seconds a node's process may take to exit once the node has closed (its files finalized):
+#: a normal teardown takes 0.1-1 s, a loaded machine's too; bring-up's own escalation (SIGKILL
+#: 3 s after its SIGTERM) comes first for its children, this bounds a node run on its own
+TEARDOWN_GRACE = 5.0
 
 
 class StopRequest:
@@ -73,3 +79,13 @@ def init_ros(args: Sequence[str] | None) -> None:
     rclpy.init(args=list(args) if args is not None else None,
                signal_handler_options=SignalHandlerOptions.NO)  # fmt: skip
     STOP.install()
+
+
+def bound_teardown(grace: float = TEARDOWN_GRACE) -> None:
+    """From now on the process ends within ``grace`` seconds. Call it once the node has closed
+    (its bag, its files finalized): what is left is the middleware's teardown (destroy_node,
+    rclpy's shutdown, the DDS participant at the interpreter's exit), which can deadlock in C
+    with the GIL held, where no Python code runs. faulthandler's watchdog thread needs no GIL:
+    at the deadline it writes every thread's stack to stderr (the node's log: what hung) and
+    ends the process with exit status 1."""
+    faulthandler.dump_traceback_later(grace, exit=True)

@@ -39,7 +39,7 @@ from flexjoint_common.ros.params import (
     non_ros_args,
     params_files,
 )
-from flexjoint_common.ros.signals import STOP, init_ros
+from flexjoint_common.ros.signals import STOP, bound_teardown, init_ros
 from flexjoint_common.schema import ConfigError, read_param_file, section_to_dict
 from flexjoint_control.config import CONTROL_SECTIONS, ControlConfig
 from flexjoint_control.task.plan import TaskPlan
@@ -322,6 +322,7 @@ def node_main(
             try:
                 node.close()
             finally:
+                bound_teardown()  # closed: the middleware's teardown may not hang (ros.signals)
                 node.destroy_node()
         rclpy.try_shutdown()
     if node is not None:  # e.g. the supervisor's bag could not be written: 1, after close()

@@ -51,7 +51,7 @@ from flexjoint_common.ros.params import (
 from flexjoint_common.ros.params import (
     non_ros_args as _non_ros_args,
 )
-from flexjoint_common.ros.signals import STOP, init_ros
+from flexjoint_common.ros.signals import STOP, bound_teardown, init_ros
 from flexjoint_common.ros.throttled_log import ThrottledLog
 from flexjoint_common.schema import ConfigError, read_param_file
 from flexjoint_sim.command_gate import CommandGate, Verdict
@@ -690,6 +690,7 @@ def main(args: Sequence[str] | None = None) -> int:
             raise
         # SIGINT / SIGTERM shut the context down while a step was publishing: a clean stop
     finally:
+        bound_teardown()  # the middleware's teardown may not hang (ros.signals)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()

@@ -20,6 +20,7 @@ from flexjoint_bag import BagError, BagMessage, BagReader
 from flexjoint_common import contract, msgdefs
 from flexjoint_common.arm_markers import VIEW_TOPIC_TYPES
 from flexjoint_common.ros.env import TOOL_DEFAULTS, apply_defaults
+from flexjoint_common.ros.signals import bound_teardown
 
 __all__ = [
     "NODE_NAME",
@@ -488,6 +489,7 @@ def run(args: argparse.Namespace, ros_args: Sequence[str] | None = None) -> int:
     except (_ShutdownError, KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        bound_teardown()  # the middleware's teardown may not hang (ros.signals)
         if replayer is not None:
             replayer.destroy()
         rclpy.try_shutdown()
