@@ -485,6 +485,8 @@ def run(args: argparse.Namespace, ros_args: Sequence[str] | None = None) -> int:
             return _fail(f"no message of {', '.join(plan.names)} in the window")
         log.info(f"replayed {replayer.published} messages")
     except ReplayError as exc:
+        if replayer is not None:  # stopped midway (garbage in the bag): what went out arrives
+            replayer.finish()
         status = _fail(str(exc))
     except (_ShutdownError, KeyboardInterrupt, ExternalShutdownException):
         pass
