@@ -30,6 +30,7 @@ __all__ = ["add_arguments", "run", "serve_bag"]
 
 _NS = 1_000_000_000
 _TIME_PERIOD_NS = 50_000_000  # broadcast the bag's time every 50 ms of it
+_POLL_S = 0.02  # while waiting: how often late subscribers are answered
 
 
 class _Listener:
@@ -94,6 +95,13 @@ def serve_bag(
             if topic in last:
                 channels[topic].log(last[topic][0], log_time=last[topic][1])
 
+    def serve_until(deadline: float) -> None:
+        """Answer late subscribers of latched topics until ``deadline`` (monotonic) or a stop."""
+        while (delay := deadline - time.monotonic()) > 0 and not stop.is_set():
+            answer_new_subscribers()
+            time.sleep(min(delay, _POLL_S))
+        answer_new_subscribers()
+
     try:
         if wait:
             say("foxglove: waiting for a client to subscribe", flush=True)
@@ -109,11 +117,7 @@ def serve_bag(
                         break
                     if first is None:
                         first = m.log_time_ns
-                    due = start_wall + (m.log_time_ns - first) / _NS / rate
-                    while (delay := due - time.monotonic()) > 0 and not stop.is_set():
-                        answer_new_subscribers()
-                        time.sleep(min(delay, 0.02))
-                    answer_new_subscribers()
+                    serve_until(start_wall + (m.log_time_ns - first) / _NS / rate)
                     if m.topic in latched:
                         last[m.topic] = (bytes(m.msg), m.log_time_ns)
                     channels[m.topic].log(bytes(m.msg), log_time=m.log_time_ns)
@@ -125,11 +129,7 @@ def serve_bag(
                 raise ConfigError("BAG", str(exc)) from None
             if not loop:
                 break
-        end = time.monotonic() + linger
-        while not stop.is_set() and time.monotonic() < end:
-            answer_new_subscribers()
-            time.sleep(0.02)
-        answer_new_subscribers()
+        serve_until(time.monotonic() + linger)
         say(f"foxglove: {played} messages served", flush=True)
         return 0
     finally:
